@@ -418,6 +418,12 @@ mod tests {
     fn composition_and_errors() {
         let s = synthetic::sphere(32, 32, 12.0);
         let o = RenderOptions::default();
+        // The fast check and the evaluator agree on every name.
+        for style in STYLES.iter().chain(PRIMITIVES) {
+            check_style(style).unwrap();
+            render_linear(&s, style, &o).unwrap();
+        }
+        assert!(check_style("toon*nope").is_err());
         assert!(render(&s, "toon*shadows+contours", &o).is_ok());
         assert!(render(&s, "toon+exaggerated", &o).is_err());
         assert!(render(&s, "nope", &o).is_err());
