@@ -2,13 +2,15 @@
 
 mod common;
 
-use rgbn::calib::sphere;
+use rgbn::calib::outline;
+use rgbn::calib::view::ViewModel;
+use rgbn::calib::{self, CalibOptions, Calibration, SphereSpec};
 use rgbn::geom;
 use rgbn::ps::{self, SolveOptions};
 use rgbn::rgbn::Rgbn;
 use rgbn::sim::Circle;
-use rgbn::stack::image_io;
 use rgbn::stack::input::{self, InputOptions};
+use rgbn::stack::{image_io, Stack};
 
 /// The grey sphere's exact normals follow from its circle; compare inside `inner` of the radius.
 fn sphere_error(r: &Rgbn, c: Circle, inner: f64) -> (f64, usize) {
@@ -34,9 +36,44 @@ fn sphere_error(r: &Rgbn, c: Circle, inner: f64) -> (f64, usize) {
     (sum / n.max(1) as f64, n)
 }
 
+/// A mask file's circle, from its grey levels (the masks are soft-edged).
+fn mask_circle(path: &std::path::Path) -> Circle {
+    let l = image_io::load(path, Default::default()).unwrap();
+    let white = f32::from(l.white_level);
+    let cov: Vec<f32> = (0..l.image.pixels())
+        .map(|i| f32::from(l.image.sample(i, 0)) / white)
+        .collect();
+    outline::circle_from_coverage(&cov, l.image.width, l.image.height, &ViewModel::orthographic())
+        .expect("mask circle")
+        .circle
+}
+
 fn gray_circle(psm: &std::path::Path) -> Circle {
-    let m = image_io::load_mask(&psm.join("gray/gray.mask.png")).unwrap();
-    sphere::circle_from_mask(&m).expect("gray sphere circle")
+    mask_circle(&psm.join("gray/gray.mask.png"))
+}
+
+fn load(psm: &std::path::Path, name: &str) -> Stack {
+    input::load(&psm.join(name), &InputOptions::default()).unwrap().stack
+}
+
+/// Chrome directions (mirror automatic or from its mask), grey intensities.
+fn chrome_calibration(psm: &std::path::Path, with_mask: bool) -> Calibration {
+    let chrome = load(psm, "chrome");
+    let mirror = if with_mask {
+        let c = mask_circle(&psm.join("chrome/chrome.mask.png"));
+        SphereSpec::Circle(c)
+    } else {
+        SphereSpec::Auto
+    };
+    calib::calibrate(
+        &chrome,
+        &CalibOptions {
+            mirror,
+            white_stack: Some(load(psm, "gray")),
+            ..Default::default()
+        },
+    )
+    .unwrap()
 }
 
 #[test]
@@ -52,6 +89,65 @@ fn gray_sphere_with_reference_lights_within_6_degrees() {
     eprintln!("gray with reference lights: {err:.2}° over {n} px");
     assert!(n > 20_000);
     assert!(err <= 6.0, "mean error {err}");
+}
+
+#[test]
+fn chrome_sphere_is_found_automatically_where_its_mask_says() {
+    let Some(psm) = common::psm_images() else { return };
+    let cal = chrome_calibration(&psm, false);
+    let found = cal.spheres.mirrors[0].circle;
+    let mask = mask_circle(&psm.join("chrome/chrome.mask.png"));
+    let dc = (found.x - mask.x).hypot(found.y - mask.y);
+    let dr = (found.r - mask.r).abs() / mask.r;
+    eprintln!(
+        "chrome automatic {found:?} vs mask {mask:?}: centre {dc:.2} px, radius {:.2}%",
+        100.0 * dr
+    );
+    // The sphere is black on black below its equator: only the upper rim shows, so the
+    // automatic circle is held to about a pixel of the hand-made mask.
+    assert!(dc <= 1.5 && dr <= 0.01, "centre {dc} px, radius {dr}");
+    assert_eq!(cal.lights.len(), 12);
+    let by_mask = chrome_calibration(&psm, true);
+    let d: Vec<f64> = cal
+        .lights
+        .lights
+        .iter()
+        .zip(&by_mask.lights.lights)
+        .map(|(a, b)| geom::angle_deg(a.direction, b.direction))
+        .collect();
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    eprintln!("directions automatic vs mask: mean {mean:.2}°");
+    assert!(mean <= 1.3, "{d:?}");
+}
+
+#[test]
+fn chrome_calibration_solves_the_gray_sphere() {
+    let Some(psm) = common::psm_images() else { return };
+    // The folder's own mask is found; a missing mask file given explicitly is an error.
+    let bad = input::load(
+        &psm.join("chrome"),
+        &InputOptions {
+            mask: Some(psm.join("chrome/none")),
+            ..Default::default()
+        },
+    );
+    assert!(bad.is_err());
+    let gray = load(&psm, "gray");
+    for with_mask in [true, false] {
+        let cal = chrome_calibration(&psm, with_mask);
+        assert_eq!(cal.lights.len(), 12);
+        let (white_mean, white_max) = cal.diagnostic_stats("white_fit_angle_deg").unwrap();
+        let (r, _) = ps::solve(&gray, &cal.lights, None, &SolveOptions::default()).unwrap();
+        let (err, n) = sphere_error(&r, gray_circle(&psm), 0.9);
+        eprintln!(
+            "gray with chrome-calibrated lights ({}): {err:.2}° over {n} px; grey sphere's own fit differs by {white_mean:.2}° mean, {white_max:.2}° max",
+            if with_mask { "mirror from its mask" } else { "mirror found automatically" }
+        );
+        // Not the 2.0°: see docs/calibration.md, "The psmImages grey sphere".
+        // Even lights optimised against this very metric reach only about 2.1°.
+        assert!(err <= 4.3, "mean error {err}");
+        assert!(white_mean <= 2.7, "white fit disagrees by {white_mean}°");
+    }
 }
 
 #[test]

@@ -1,23 +1,30 @@
 //! Finding the calibration spheres with classical vision, no learned weights.
 //!
-//! 1. Edges of the mean and max composites of the stack (a mirror sphere's rim barely
-//!    shows in any one frame, but its silhouette against a lit background, and its
-//!    highlights, show in the statistics).
-//! 2. A gradient-directed Hough transform votes for circle centres; radii come from the
-//!    histogram of edge distances around each centre peak.
-//! 3. Each candidate is refined to sub-pixel accuracy: along 180 rays from the centre, the
-//!    steepest step of the radial profile is located by parabolic interpolation, and a
-//!    circle is fitted to those rim points with outlier rejection.
-//! 4. Candidates are classified: a mirror sphere is dark inside with one compact, moving
-//!    highlight per frame; a white sphere's shading fits a Lambertian sphere.
+//! The spheres stay put while the light moves, so the finder works on statistics of the
+//! whole stack rather than on single frames:
+//!
+//! 1. The *static* image (per-pixel trimmed mean without each pixel's brightest frames:
+//!    highlights vanish, the spheres remain) and the *max* composite (every part of a
+//!    white sphere is lit in some frame). A black mirror sphere's rim against a dim
+//!    wall is a step of a few grey levels, so both are log-toned for detection.
+//! 2. A gradient-directed Hough transform proposes circles (see `hough`).
+//! 3. Each proposal is refined to sub-pixel accuracy on the *linear* images (see `rim`),
+//!    accepting partial arcs: where the sphere is seen against something as dark as
+//!    itself there is no rim to see, and those rays are dropped.
+//! 4. Each refined circle is classified from the frames: a mirror sphere shows one
+//!    compact highlight per frame that is not part of the static image (the locus of
+//!    highlights lies on it); a white sphere's shading fits a Lambertian sphere.
 
 use serde::{Deserialize, Serialize};
 
-use super::stats::{self, bilinear};
+use super::hough;
+use super::rim::{self, RimFit};
+use super::stats::{self, grey};
+use super::view::ViewModel;
 use crate::sim::Circle;
-use crate::stack::{Mask, Stack};
+use crate::stack::Stack;
 
-/// A found sphere.
+/// A found (or pinned) sphere.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FoundSphere {
     pub circle: Circle,
@@ -25,272 +32,31 @@ pub struct FoundSphere {
     pub confidence: f64,
     /// Fit residual of the rim points (px RMS).
     pub rim_rms_px: f64,
+    /// Fraction of the circumference where a rim was seen (1 for pinned spheres).
+    #[serde(default = "one")]
+    pub rim_coverage: f64,
 }
 
-fn gradients(img: &[f32], w: usize, h: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut gx = vec![0.0; w * h];
-    let mut gy = vec![0.0; w * h];
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            // Sobel.
-            gx[i] = (img[i - w + 1] + 2.0 * img[i + 1] + img[i + w + 1])
-                - (img[i - w - 1] + 2.0 * img[i - 1] + img[i + w - 1]);
-            gy[i] = (img[i + w - 1] + 2.0 * img[i + w] + img[i + w + 1])
-                - (img[i - w - 1] + 2.0 * img[i - w] + img[i - w + 1]);
-        }
-    }
-    (gx, gy)
+fn one() -> f64 {
+    1.0
 }
 
-/// Circle candidates from a gradient-directed Hough transform, strongest first.
-pub fn hough_candidates(img: &[f32], w: usize, h: usize, r_min: f64, r_max: f64, max_candidates: usize) -> Vec<Circle> {
-    let (gx, gy) = gradients(img, w, h);
-    let mag: Vec<f32> = gx.iter().zip(&gy).map(|(a, b)| (a * a + b * b).sqrt()).collect();
-    let mut sorted: Vec<f32> = mag.iter().copied().filter(|&m| m > 0.0).collect();
-    if sorted.is_empty() {
-        return Vec::new();
-    }
-    let k = (sorted.len() * 9 / 10).min(sorted.len() - 1);
-    let (_, p90, _) = sorted.select_nth_unstable_by(k, f32::total_cmp);
-    let thresh = (*p90).max(1e-4);
-    let edges: Vec<usize> = (0..w * h).filter(|&i| mag[i] >= thresh).collect();
-    let mut acc = vec![0f32; w * h];
-    for &i in &edges {
-        let (x, y) = ((i % w) as f64, (i / w) as f64);
-        let (dx, dy) = (f64::from(gx[i] / mag[i]), f64::from(gy[i] / mag[i]));
-        for sign in [-1.0, 1.0] {
-            let mut r = r_min;
-            while r <= r_max {
-                let cx = x + sign * dx * r;
-                let cy = y + sign * dy * r;
-                if cx >= 0.0 && cy >= 0.0 && (cx as usize) < w && (cy as usize) < h {
-                    acc[cy as usize * w + cx as usize] += (1.0 / r.sqrt()) as f32;
-                }
-                r += 1.0;
-            }
+impl FoundSphere {
+    /// A sphere the operator (or a station file) pinned.
+    pub fn pinned(circle: Circle) -> Self {
+        Self {
+            circle,
+            confidence: 1.0,
+            rim_rms_px: 0.0,
+            rim_coverage: 1.0,
         }
     }
-    let acc = stats::box_blur(&acc, w, h, 2);
-    // Peaks: local maxima, suppressed within r_min of a stronger one.
-    let mut order: Vec<usize> = (0..w * h).filter(|&i| acc[i] > 0.0).collect();
-    order.sort_by(|&a, &b| acc[b].total_cmp(&acc[a]));
-    let mut peaks: Vec<(usize, usize)> = Vec::new();
-    for i in order {
-        if peaks.len() >= max_candidates * 3 {
-            break;
-        }
-        let (x, y) = (i % w, i / w);
-        if peaks
-            .iter()
-            .any(|&(px, py)| ((px as f64 - x as f64).powi(2) + (py as f64 - y as f64).powi(2)).sqrt() < r_min)
-        {
-            continue;
-        }
-        peaks.push((x, y));
-    }
-    let mut out = Vec::new();
-    for (px, py) in peaks {
-        // Radius: the distance most edge points sit at, weighted by how radial their gradient is.
-        let nb = (r_max - r_min).ceil() as usize + 2;
-        let mut hist = vec![0.0f64; nb];
-        let (cx, cy) = (px as f64 + 0.5, py as f64 + 0.5);
-        for &i in &edges {
-            let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
-            let d = ((x - cx).powi(2) + (y - cy).powi(2)).sqrt();
-            if d < r_min || d > r_max {
-                continue;
-            }
-            let radial = ((f64::from(gx[i]) * (x - cx) + f64::from(gy[i]) * (y - cy)) / (f64::from(mag[i]) * d)).abs();
-            if radial > 0.9 {
-                hist[(d - r_min) as usize] += radial / d;
-            }
-        }
-        let Some((bi, &bv)) = hist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
-            continue;
-        };
-        // Support: the fraction of the circumference with edge evidence.
-        if bv * 1.0 < 0.8 {
-            continue;
-        }
-        out.push((
-            bv,
-            Circle {
-                x: cx,
-                y: cy,
-                r: r_min + bi as f64 + 0.5,
-            },
-        ));
-    }
-    out.sort_by(|a, b| b.0.total_cmp(&a.0));
-    out.into_iter().take(max_candidates).map(|(_, c)| c).collect()
-}
-
-/// Least-squares circle through points (Kåsa fit followed by Gauss–Newton on the geometric error).
-pub fn fit_circle(points: &[(f64, f64)]) -> Option<Circle> {
-    if points.len() < 3 {
-        return None;
-    }
-    let n = points.len() as f64;
-    let (mx, my) = points.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
-    let (mut suu, mut svv, mut suv, mut suuu, mut svvv, mut suvv, mut svuu) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for &(x, y) in points {
-        let (u, v) = (x - mx, y - my);
-        suu += u * u;
-        svv += v * v;
-        suv += u * v;
-        suuu += u * u * u;
-        svvv += v * v * v;
-        suvv += u * v * v;
-        svuu += v * u * u;
-    }
-    let det = suu * svv - suv * suv;
-    if det.abs() < 1e-12 {
-        return None;
-    }
-    let b1 = 0.5 * (suuu + suvv);
-    let b2 = 0.5 * (svvv + svuu);
-    let uc = (b1 * svv - b2 * suv) / det;
-    let vc = (suu * b2 - suv * b1) / det;
-    let mut c = [uc + mx, vc + my, (uc * uc + vc * vc + (suu + svv) / n).sqrt()];
-    for _ in 0..10 {
-        // Gauss–Newton on r_i = |p_i - c| - R.
-        let mut jtj = [[0.0; 3]; 3];
-        let mut jtr = [0.0; 3];
-        for &(x, y) in points {
-            let d = ((x - c[0]).powi(2) + (y - c[1]).powi(2)).sqrt().max(1e-9);
-            let res = d - c[2];
-            let j = [-(x - c[0]) / d, -(y - c[1]) / d, -1.0];
-            for a in 0..3 {
-                jtr[a] += j[a] * res;
-                for b in 0..3 {
-                    jtj[a][b] += j[a] * j[b];
-                }
-            }
-        }
-        let step = crate::geom::solve3(jtj, jtr)?;
-        for a in 0..3 {
-            c[a] -= step[a];
-        }
-        if step.iter().map(|s| s.abs()).fold(0.0, f64::max) < 1e-7 {
-            break;
-        }
-    }
-    (c[2].is_finite() && c[2] > 0.0).then_some(Circle {
-        x: c[0],
-        y: c[1],
-        r: c[2],
-    })
-}
-
-/// Refine a circle on `img`: sub-pixel rim points along rays, robust circle fit. Returns
-/// the circle and the RMS of rim residuals.
-pub fn refine_circle(img: &[f32], w: usize, h: usize, c: Circle) -> Option<(Circle, f64)> {
-    let rays = 180;
-    let mut pts = Vec::with_capacity(rays);
-    let search = (0.25 * c.r).max(4.0);
-    for k in 0..rays {
-        let a = k as f64 * std::f64::consts::TAU / rays as f64;
-        let (dx, dy) = (a.cos(), a.sin());
-        let step = 0.25;
-        let n = (2.0 * search / step) as usize;
-        let prof: Vec<f32> = (0..=n)
-            .map(|s| {
-                let r = c.r - search + s as f64 * step;
-                bilinear(img, w, h, c.x + dx * r, c.y + dy * r)
-            })
-            .collect();
-        // Steepest step (either sign: rims may be brighter or darker than the outside).
-        let mut best = (0usize, 0.0f32);
-        for s in 1..n {
-            let g = (prof[s + 1] - prof[s - 1]).abs();
-            if g > best.1 {
-                best = (s, g);
-            }
-        }
-        if best.0 == 0 || best.1 <= 1e-4 {
-            continue;
-        }
-        let s = best.0;
-        let gm = (prof[s] - prof[s.saturating_sub(2)]).abs();
-        let gp = (prof[(s + 2).min(n)] - prof[s]).abs();
-        let g0 = best.1;
-        let denom = gm - 2.0 * g0 + gp;
-        let off = if denom.abs() > 1e-9 {
-            (0.5 * (gm - gp) / denom).clamp(-1.0, 1.0)
-        } else {
-            0.0
-        };
-        let r = c.r - search + (s as f64 + f64::from(off)) * step;
-        pts.push((c.x + dx * r, c.y + dy * r, best.1));
-    }
-    if pts.len() < 20 {
-        return None;
-    }
-    // Keep the rays with real edges: the rim may be occluded or faint on part of the circle.
-    let mut strengths: Vec<f32> = pts.iter().map(|p| p.2).collect();
-    let mid = strengths.len() / 2;
-    let (_, med, _) = strengths.select_nth_unstable_by(mid, f32::total_cmp);
-    let med = *med;
-    let mut kept: Vec<(f64, f64)> = pts.iter().filter(|p| p.2 >= 0.3 * med).map(|p| (p.0, p.1)).collect();
-    let mut fit = fit_circle(&kept)?;
-    for _ in 0..4 {
-        let res: Vec<f64> = kept
-            .iter()
-            .map(|p| ((p.0 - fit.x).hypot(p.1 - fit.y) - fit.r).abs())
-            .collect();
-        let mut sorted = res.clone();
-        sorted.sort_by(f64::total_cmp);
-        let mad = sorted[sorted.len() / 2].max(0.05);
-        let next: Vec<(f64, f64)> = kept
-            .iter()
-            .zip(&res)
-            .filter(|(_, &r)| r <= 3.0 * mad * 1.4826)
-            .map(|(p, _)| *p)
-            .collect();
-        if next.len() < 12 || next.len() == kept.len() {
-            break;
-        }
-        kept = next;
-        fit = fit_circle(&kept)?;
-    }
-    let rms = (kept
-        .iter()
-        .map(|p| ((p.0 - fit.x).hypot(p.1 - fit.y) - fit.r).powi(2))
-        .sum::<f64>()
-        / kept.len() as f64)
-        .sqrt();
-    Some((fit, rms))
-}
-
-/// The circle of a mask (the largest blob's boundary), fitted to its edge pixels.
-pub fn circle_from_mask(mask: &Mask) -> Option<Circle> {
-    let (w, h) = (mask.width, mask.height);
-    let img: Vec<f32> = mask.data.iter().map(|&m| if m { 1.0 } else { 0.0 }).collect();
-    let n = mask.count();
-    if n < 20 {
-        return None;
-    }
-    let (mut sx, mut sy) = (0.0, 0.0);
-    for i in 0..w * h {
-        if mask.data[i] {
-            sx += (i % w) as f64 + 0.5;
-            sy += (i / w) as f64 + 0.5;
-        }
-    }
-    let c = Circle {
-        x: sx / n as f64,
-        y: sy / n as f64,
-        r: (n as f64 / std::f64::consts::PI).sqrt(),
-    };
-    let blurred = stats::box_blur(&img, w, h, 1);
-    refine_circle(&blurred, w, h, c).map(|(c, _)| c)
 }
 
 /// Interior statistics used to tell spheres apart.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub struct Interior {
-    /// Fraction of frames with one compact highlight far above the interior median.
+    /// Fraction of frames with one compact highlight that the static image does not have.
     pub highlight_score: f64,
     /// Median over frames of the Lambertian sphere fit's R².
     pub lambert_score: f64,
@@ -298,18 +64,18 @@ pub struct Interior {
     pub mean: f64,
 }
 
-/// Score a candidate circle against the stack.
-pub fn interior(stack: &Stack, c: Circle) -> Interior {
+/// Score circle `c` against the frames; `background` is the static image.
+pub fn interior(stack: &Stack, c: Circle, background: &[f32], noise: f32) -> Interior {
     let (w, h) = (stack.width, stack.height);
     let mut idx = Vec::new();
     let r_in = 0.9 * c.r;
     let (x0, x1) = (
         (c.x - r_in).floor().max(0.0) as usize,
-        ((c.x + r_in).ceil() as usize).min(w),
+        ((c.x + r_in).ceil().max(0.0) as usize).min(w),
     );
     let (y0, y1) = (
         (c.y - r_in).floor().max(0.0) as usize,
-        ((c.y + r_in).ceil() as usize).min(h),
+        ((c.y + r_in).ceil().max(0.0) as usize).min(h),
     );
     for y in y0..y1 {
         for x in x0..x1 {
@@ -319,56 +85,27 @@ pub fn interior(stack: &Stack, c: Circle) -> Interior {
             }
         }
     }
-    if idx.len() < 30 {
-        return Interior {
-            highlight_score: 0.0,
-            lambert_score: 0.0,
-            mean: 0.0,
-        };
+    if idx.len() < 30 || stack.is_empty() {
+        return Interior::default();
     }
     let mut highlights = 0usize;
     let mut r2s = Vec::new();
     let mut mean = 0.0;
+    let mut vals = Vec::with_capacity(idx.len());
     for k in 0..stack.len() {
-        let mut vals: Vec<f32> = idx.iter().map(|&(i, _)| stats::grey(stack, k, i)).collect();
+        vals.clear();
+        vals.extend(idx.iter().map(|&(i, _)| grey(stack, k, i)));
         mean += vals.iter().map(|&v| f64::from(v)).sum::<f64>() / vals.len() as f64;
-        // Lambertian fit I = n·b over the lit pixels.
-        let peak = vals.iter().copied().fold(0.0f32, f32::max);
-        let mut ata = [[0.0; 3]; 3];
-        let mut atb = [0.0; 3];
-        let mut used = Vec::new();
-        for (&(_, n), &v) in idx.iter().zip(&vals) {
-            if v > 0.15 * peak && v < 0.98 {
-                for a in 0..3 {
-                    atb[a] += n[a] * f64::from(v);
-                    for b in 0..3 {
-                        ata[a][b] += n[a] * n[b];
-                    }
-                }
-                used.push((n, f64::from(v)));
-            }
-        }
-        if used.len() > 20 {
-            if let Some(b) = crate::geom::solve3(ata, atb) {
-                let m = used.iter().map(|u| u.1).sum::<f64>() / used.len() as f64;
-                let (mut ss_res, mut ss_tot) = (0.0, 0.0);
-                for (n, v) in &used {
-                    ss_res += (v - crate::geom::dot(*n, b)).powi(2);
-                    ss_tot += (v - m).powi(2);
-                }
-                r2s.push(if ss_tot > 0.0 { 1.0 - ss_res / ss_tot } else { 0.0 });
-            }
-        } else {
-            r2s.push(0.0);
-        }
-        let mid = vals.len() / 2;
-        let (_, med, _) = vals.select_nth_unstable_by(mid, f32::total_cmp);
-        let med = f64::from(*med);
-        let bright = idx
+        r2s.push(lambert_r2(&idx, &vals));
+        // What this frame adds to the static image: a mirror's highlight is compact.
+        let added: Vec<f32> = idx
             .iter()
-            .filter(|&&(i, _)| f64::from(stats::grey(stack, k, i)) > 0.5 * f64::from(peak))
-            .count();
-        if f64::from(peak) > 4.0 * med.max(0.002) && (bright as f64) < 0.03 * idx.len() as f64 {
+            .zip(&vals)
+            .map(|(&(i, _), &v)| (v - background[i]).max(0.0))
+            .collect();
+        let peak = added.iter().copied().fold(0.0f32, f32::max);
+        let bright = added.iter().filter(|&&a| a > 0.5 * peak).count();
+        if peak > (10.0 * noise).max(0.02) && (bright as f64) < 0.03 * idx.len() as f64 {
             highlights += 1;
         }
     }
@@ -380,134 +117,186 @@ pub fn interior(stack: &Stack, c: Circle) -> Interior {
     }
 }
 
+/// R² of the Lambertian sphere fit `I = n·b` over the lit, unclipped pixels of one frame.
+fn lambert_r2(idx: &[(usize, [f64; 3])], vals: &[f32]) -> f64 {
+    let peak = vals.iter().copied().fold(0.0f32, f32::max);
+    let mut ata = [[0.0; 3]; 3];
+    let mut atb = [0.0; 3];
+    let mut used = Vec::new();
+    for (&(_, n), &v) in idx.iter().zip(vals) {
+        if v > 0.15 * peak && v < 0.98 {
+            for a in 0..3 {
+                atb[a] += n[a] * f64::from(v);
+                for b in 0..3 {
+                    ata[a][b] += n[a] * n[b];
+                }
+            }
+            used.push((n, f64::from(v)));
+        }
+    }
+    if used.len() <= 20 {
+        return 0.0;
+    }
+    let Some(b) = crate::geom::solve3(ata, atb) else {
+        return 0.0;
+    };
+    let m = used.iter().map(|u| u.1).sum::<f64>() / used.len() as f64;
+    let (mut ss_res, mut ss_tot) = (0.0, 0.0);
+    for (n, v) in &used {
+        ss_res += (v - crate::geom::dot(*n, b)).powi(2);
+        ss_tot += (v - m).powi(2);
+    }
+    if ss_tot > 0.0 {
+        1.0 - ss_res / ss_tot
+    } else {
+        0.0
+    }
+}
+
 /// What the automatic finder found.
 #[derive(Debug, Clone, Default)]
 pub struct Found {
+    /// Mirror spheres, most trustworthy first.
     pub mirrors: Vec<FoundSphere>,
     pub white: Option<FoundSphere>,
+    /// How many circle candidates were examined (for messages).
+    pub candidates: usize,
+}
+
+struct Scored {
+    fit: RimFit,
+    inside: Interior,
 }
 
 /// Find the mirror sphere(s) and the white sphere in a stack.
-pub fn find_spheres(stack: &Stack, max_mirrors: usize) -> Found {
+pub fn find_spheres(stack: &Stack, view: &ViewModel, max_mirrors: usize) -> Found {
     let (w, h) = (stack.width, stack.height);
-    let (mean, max) = stats::mean_max(stack);
+    if stack.is_empty() || w < 16 || h < 16 {
+        return Found::default();
+    }
+    let (stat, max) = stats::static_max(stack);
+    let stat_s = stats::box_blur(&stat, w, h, 1);
+    let max_s = stats::box_blur(&max, w, h, 1);
+    let noise_stat = stats::noise_sigma(&stat_s, w, h);
+    let noise_max = stats::noise_sigma(&max_s, w, h);
+    let noise_stat_raw = stats::noise_sigma(&stat, w, h);
+    let noise_max_raw = stats::noise_sigma(&max, w, h);
+    let level = 1.0 / f32::from(stack.white_level.max(1));
     let dim = w.min(h) as f64;
-    let (r_min, r_max) = (0.04 * dim, 0.45 * dim);
-    let mut cands: Vec<Circle> = Vec::new();
-    for img in [&mean, &max] {
-        let smooth = stats::box_blur(img, w, h, 1);
-        for c in hough_candidates(&smooth, w, h, r_min, r_max, 8) {
-            if !cands.iter().any(|o| (o.x - c.x).hypot(o.y - c.y) < 0.5 * o.r.min(c.r)) {
+    let (r_min, r_max) = (0.04 * dim, 0.5 * dim);
+    let mut cands: Vec<hough::Candidate> = Vec::new();
+    // Log-toned images bring out a dark sphere's faint rim; linear ones keep a lit
+    // sphere's rim stronger than the shading gradients just inside it.
+    let mut images = Vec::new();
+    for (img, noise) in [(&stat_s, noise_stat), (&max_s, noise_max)] {
+        let eps = (4.0 * noise).max(2.0 * level).max(1e-5);
+        images.push(stats::log_tone(img, eps));
+    }
+    images.push(max_s.clone());
+    for img in &images {
+        for c in hough::candidates(img, w, h, r_min, r_max, 0.0, 10) {
+            let same = |o: &hough::Candidate| {
+                (o.circle.x - c.circle.x).hypot(o.circle.y - c.circle.y) < 0.1 * o.circle.r.min(c.circle.r)
+                    && (o.circle.r - c.circle.r).abs() < 0.06 * o.circle.r + 1.0
+            };
+            if !cands.iter().any(same) {
                 cands.push(c);
             }
         }
     }
-    let smooth_mean = stats::box_blur(&mean, w, h, 1);
-    let mut scored = Vec::new();
-    for c in cands {
-        let Some((rc, rms)) = refine_circle(&smooth_mean, w, h, c) else {
+    cands.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut scored: Vec<Scored> = Vec::new();
+    for c in &cands {
+        // The rim is sought in both images; the one that sees more of it wins.
+        // Unblurred: a blur moves the steepest point of a step next to a shading ramp.
+        let fits = [
+            rim::refine(&stat, w, h, c.circle, view, noise_stat_raw),
+            rim::refine(&max, w, h, c.circle, view, noise_max_raw),
+        ];
+        let Some(fit) = fits
+            .into_iter()
+            .flatten()
+            .max_by(|a, b| rim_quality(a).total_cmp(&rim_quality(b)))
+        else {
             continue;
         };
-        if (rc.r - c.r).abs() > 0.3 * c.r || rms > 0.05 * rc.r.max(10.0) {
+        let dup = scored.iter().any(|s| {
+            let (a, b) = (s.fit.outline.circle, fit.outline.circle);
+            (a.x - b.x).hypot(a.y - b.y) < 0.05 * a.r && (a.r - b.r).abs() < 0.03 * a.r
+        });
+        if dup {
             continue;
         }
-        let inside = interior(stack, rc);
-        scored.push((rc, rms, inside));
+        let inside = interior(stack, fit.outline.circle, &stat, noise_stat);
+        tracing::debug!(
+            "candidate {:?} (support {:.2}) -> {:?} coverage {:.2} rms {:.2} px, highlight {:.2} lambert {:.3}",
+            c.circle,
+            c.support,
+            fit.outline.circle,
+            fit.coverage,
+            fit.outline.rms_px,
+            inside.highlight_score,
+            inside.lambert_score
+        );
+        scored.push(Scored { fit, inside });
     }
-    let mut found = Found::default();
-    let mut mirrors: Vec<_> = scored.iter().filter(|s| s.2.highlight_score >= 0.5).collect();
-    mirrors.sort_by(|a, b| {
-        b.2.highlight_score
-            .total_cmp(&a.2.highlight_score)
-            .then(b.0.r.total_cmp(&a.0.r))
-    });
-    for m in mirrors.into_iter().take(max_mirrors) {
-        found.mirrors.push(FoundSphere {
-            circle: m.0,
-            confidence: m.2.highlight_score * (1.0 - (m.1 / 2.0).min(0.5)),
-            rim_rms_px: m.1,
-        });
+    let mut found = Found {
+        candidates: cands.len(),
+        ..Default::default()
+    };
+    let mut mirrors: Vec<&Scored> = scored.iter().filter(|s| s.inside.highlight_score >= 0.5).collect();
+    mirrors.sort_by(|a, b| mirror_score(b).total_cmp(&mirror_score(a)));
+    for m in mirrors {
+        if found.mirrors.len() >= max_mirrors {
+            break;
+        }
+        let c = m.fit.outline.circle;
+        // A circle inside or around an accepted mirror is a highlight or a reflection.
+        if found
+            .mirrors
+            .iter()
+            .any(|o| (o.circle.x - c.x).hypot(o.circle.y - c.y) < o.circle.r + c.r * 0.5)
+        {
+            continue;
+        }
+        found.mirrors.push(to_found(m, m.inside.highlight_score));
     }
     let white = scored
         .iter()
         .filter(|s| {
+            let c = s.fit.outline.circle;
             !found
                 .mirrors
                 .iter()
-                .any(|m| (m.circle.x - s.0.x).hypot(m.circle.y - s.0.y) < s.0.r)
+                .any(|m| (m.circle.x - c.x).hypot(m.circle.y - c.y) < m.circle.r + 0.5 * c.r)
         })
-        .filter(|s| s.2.lambert_score > 0.9)
-        .max_by(|a, b| a.2.lambert_score.total_cmp(&b.2.lambert_score));
-    if let Some(wh) = white {
-        found.white = Some(FoundSphere {
-            circle: wh.0,
-            confidence: wh.2.lambert_score * (1.0 - (wh.1 / 2.0).min(0.5)),
-            rim_rms_px: wh.1,
-        });
-    }
+        .filter(|s| s.inside.lambert_score > 0.9 && s.inside.highlight_score < 0.5)
+        .max_by(|a, b| white_score(a).total_cmp(&white_score(b)));
+    found.white = white.map(|s| to_found(s, s.inside.lambert_score));
     found
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+fn rim_quality(f: &RimFit) -> f64 {
+    f.coverage / (0.2 + f.outline.rms_px)
+}
 
-    #[test]
-    fn circle_fit_is_exact_on_a_circle() {
-        let pts: Vec<(f64, f64)> = (0..50)
-            .map(|k| {
-                let a = k as f64 * 0.1257;
-                (10.0 + 7.0 * a.cos(), -3.0 + 7.0 * a.sin())
-            })
-            .collect();
-        let c = fit_circle(&pts).unwrap();
-        assert!((c.x - 10.0).abs() < 1e-9 && (c.y + 3.0).abs() < 1e-9 && (c.r - 7.0).abs() < 1e-9);
-    }
+fn rim_confidence(f: &RimFit) -> f64 {
+    (f.coverage / 0.5).min(1.0) * (1.0 - (f.outline.rms_px / 2.0).min(0.5))
+}
 
-    #[test]
-    fn refine_finds_a_disc_to_subpixel() {
-        let (w, h) = (120, 100);
-        let truth = Circle {
-            x: 61.3,
-            y: 48.7,
-            r: 30.2,
-        };
-        let mut img = vec![0.0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                // Anti-aliased disc by 8x8 supersampling.
-                let mut cov = 0.0;
-                for sy in 0..8 {
-                    for sx in 0..8 {
-                        let px = x as f64 + (sx as f64 + 0.5) / 8.0;
-                        let py = y as f64 + (sy as f64 + 0.5) / 8.0;
-                        if (px - truth.x).hypot(py - truth.y) < truth.r {
-                            cov += 1.0 / 64.0;
-                        }
-                    }
-                }
-                img[y * w + x] = 0.1 + 0.7 * cov as f32;
-            }
-        }
-        let (c, _) = refine_circle(
-            &img,
-            w,
-            h,
-            Circle {
-                x: 60.0,
-                y: 50.0,
-                r: 28.0,
-            },
-        )
-        .unwrap();
-        assert!(
-            (c.x - truth.x).abs() < 0.1 && (c.y - truth.y).abs() < 0.1 && (c.r - truth.r).abs() < 0.1,
-            "{c:?}"
-        );
-        let cands = hough_candidates(&img, w, h, 10.0, 45.0, 3);
-        assert!(
-            cands.iter().any(|k| (k.x - truth.x).hypot(k.y - truth.y) < 3.0),
-            "{cands:?}"
-        );
+fn mirror_score(s: &Scored) -> f64 {
+    s.inside.highlight_score * rim_confidence(&s.fit) * s.fit.outline.circle.r.sqrt()
+}
+
+fn white_score(s: &Scored) -> f64 {
+    s.inside.lambert_score * rim_confidence(&s.fit) * s.fit.outline.circle.r.sqrt()
+}
+
+fn to_found(s: &Scored, class_score: f64) -> FoundSphere {
+    FoundSphere {
+        circle: s.fit.outline.circle,
+        confidence: (class_score * rim_confidence(&s.fit)).clamp(0.0, 1.0),
+        rim_rms_px: s.fit.outline.rms_px,
+        rim_coverage: s.fit.coverage,
     }
 }

@@ -1,5 +1,7 @@
-//! Stack statistics the sphere finder works from: per-pixel mean and max composite of
-//! the grey (BT.601) signal, as fractions of full scale.
+//! Stack statistics the sphere finder works from, over the grey (BT.601) signal as
+//! fractions of full scale: the mean and max composites, and the "static" image (a
+//! per-pixel trimmed mean that drops each pixel's brightest frames, so highlights that
+//! move with the light vanish while the spheres, which stay put, remain).
 
 use rayon::prelude::*;
 
@@ -43,6 +45,86 @@ pub fn mean_max(stack: &Stack) -> (Vec<f32>, Vec<f32>) {
             (s / k, m)
         })
         .unzip()
+}
+
+/// Per-pixel (static, max) over the stack. The static image is the mean after dropping
+/// each pixel's brightest sixth of the frames (at least one when there are three or more):
+/// a highlight visits a pixel in only a few frames, so it is dropped there.
+pub fn static_max(stack: &Stack) -> (Vec<f32>, Vec<f32>) {
+    let n = stack.pixels();
+    let k = stack.len();
+    let drop = if k >= 3 { k.div_ceil(6) } else { 0 };
+    (0..n)
+        .into_par_iter()
+        .map_init(
+            || Vec::with_capacity(k),
+            |vals: &mut Vec<f32>, i| {
+                vals.clear();
+                vals.extend((0..k).map(|f| grey(stack, f, i)));
+                vals.sort_by(f32::total_cmp);
+                let keep = &vals[..k - drop];
+                let mean = keep.iter().sum::<f32>() / keep.len().max(1) as f32;
+                (mean, vals.last().copied().unwrap_or(0.0))
+            },
+        )
+        .unzip()
+}
+
+/// Per-pixel median over the stack: the scene without anything that moves with the light.
+pub fn median(stack: &Stack) -> Vec<f32> {
+    let k = stack.len();
+    (0..stack.pixels())
+        .into_par_iter()
+        .map_init(
+            || Vec::with_capacity(k),
+            |vals: &mut Vec<f32>, i| {
+                vals.clear();
+                vals.extend((0..k).map(|f| grey(stack, f, i)));
+                vals.sort_by(f32::total_cmp);
+                if k == 0 {
+                    0.0
+                } else if k % 2 == 1 {
+                    vals[k / 2]
+                } else {
+                    0.5 * (vals[k / 2 - 1] + vals[k / 2])
+                }
+            },
+        )
+        .collect()
+}
+
+/// Robust noise level of an image: the scaled median absolute difference of horizontal
+/// neighbours (edges are a small minority of pixels, so they do not move the median).
+pub fn noise_sigma(img: &[f32], w: usize, h: usize) -> f32 {
+    let mut d: Vec<f32> = (0..h)
+        .flat_map(|y| (0..w.saturating_sub(1)).map(move |x| (y, x)))
+        .step_by(3)
+        .map(|(y, x)| (img[y * w + x + 1] - img[y * w + x]).abs())
+        .collect();
+    if d.is_empty() {
+        return 0.0;
+    }
+    let mid = d.len() / 2;
+    let (_, m, _) = d.select_nth_unstable_by(mid, f32::total_cmp);
+    1.4826 * *m / std::f32::consts::SQRT_2
+}
+
+/// `ln(eps + v)`: brings a black sphere's faint rim against a dim wall up to the contrast
+/// of a lit one, so one edge detector serves both. `eps` keeps noise in the dark from
+/// being amplified without bound.
+pub fn log_tone(img: &[f32], eps: f32) -> Vec<f32> {
+    img.iter().map(|&v| (eps + v.max(0.0)).ln()).collect()
+}
+
+/// Value at quantile `q` (0..1) of `img`.
+pub fn quantile(img: &[f32], q: f64) -> f32 {
+    if img.is_empty() {
+        return 0.0;
+    }
+    let mut v = img.to_vec();
+    let k = ((v.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+    let (_, m, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+    *m
 }
 
 /// Separable box blur of radius `r` (clamped edges).

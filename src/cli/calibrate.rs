@@ -42,12 +42,11 @@ pub fn run(args: &CalibrateArgs) -> anyhow::Result<serde_json::Value> {
     rgbn::atomic::write_json(&dir.join("spheres.json"), &cal.spheres)?;
     rgbn::calib::overlay::write(&dir.join("calib-overlay.png"), &inp.stack, &cal).context("overlay")?;
     let confidences: Vec<f64> = cal.lights.lights.iter().map(|l| l.confidence).collect();
-    let cross: Vec<f64> = cal
-        .lights
-        .lights
-        .iter()
-        .filter_map(|l| l.diagnostics.as_ref()?.get("white_fit_angle_deg")?.as_f64())
-        .collect();
+    let stat = |key: &str| {
+        cal.diagnostic_stats(key)
+            .map(|(mean, max)| json!({"mean": mean, "max": max}))
+    };
+    let positions = cal.lights.lights.iter().filter(|l| l.position.is_some()).count();
     Ok(json!({
         "lights_lp": lp,
         "lights_json": dir.join("lights.json"),
@@ -57,7 +56,9 @@ pub fn run(args: &CalibrateArgs) -> anyhow::Result<serde_json::Value> {
         "skipped": cal.skipped,
         "spheres": cal.spheres,
         "min_confidence": confidences.iter().copied().fold(1.0, f64::min),
-        "white_fit_angle_deg_mean": if cross.is_empty() { None } else { Some(cross.iter().sum::<f64>() / cross.len() as f64) },
+        "white_fit_angle_deg": stat("white_fit_angle_deg"),
+        "dome_angle_deg": stat("dome_angle_deg"),
+        "positions": positions,
         "timings_s": {"calibrate": t.elapsed().as_secs_f64()},
     }))
 }

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context as _};
 use clap::Args;
 
-use rgbn::calib::{CalibOptions, SphereSpec};
+use rgbn::calib::{CalibOptions, Coverage, SphereSpec, StationFile};
 use rgbn::stack::image_io::{self, LoadOptions};
 use rgbn::stack::input::InputOptions;
 
@@ -53,14 +53,21 @@ impl InputArgs {
 #[derive(Debug, Clone, Args, Default)]
 pub struct CalibArgs {
     /// Mirror sphere: `X,Y,R` in pixels, a mask PNG, or `none` (default: found automatically).
+    /// Repeat for a second mirror sphere (near-light positions).
     #[arg(long, value_name = "X,Y,R|MASK.png|none")]
-    pub mirror: Option<String>,
+    pub mirror: Vec<String>,
     /// White sphere: `X,Y,R`, a mask PNG, a folder of frames taken under the same lights, or `none`.
     #[arg(long, value_name = "X,Y,R|MASK.png|DIR|none")]
     pub white: Option<String>,
-    /// Focal length in pixels (perspective view rays); default: the manifest's, else orthographic.
+    /// Focal length in pixels (perspective view rays); default: the station's, the manifest's, else orthographic.
     #[arg(long, value_name = "PX")]
     pub focal_px: Option<f64>,
+    /// Mirror sphere diameters in mm, in the order of spheres.json (light positions in mm).
+    #[arg(long, value_delimiter = ',', value_name = "MM[,MM]")]
+    pub sphere_mm: Vec<f64>,
+    /// Station file pinning sphere positions, camera and dome geometry (see calib/station-example.json).
+    #[arg(long, value_name = "FILE.json")]
+    pub station: Option<PathBuf>,
     /// Light indices to leave out (0-based, frame order), e.g. `--drop 3,7`.
     #[arg(long, value_delimiter = ',', value_name = "N,N")]
     pub drop: Vec<usize>,
@@ -78,10 +85,23 @@ fn sphere_spec(s: &str, what: &str) -> anyhow::Result<SphereSpec> {
     }
     let p = Path::new(s);
     if p.is_file() {
-        let m = image_io::load_mask(p).with_context(|| format!("--{what} mask"))?;
-        return Ok(SphereSpec::Mask(m));
+        // Kept at its grey levels: a soft-edged mask has its edge between pixels.
+        let l = image_io::load(p, LoadOptions::default()).with_context(|| format!("--{what} mask"))?;
+        let white = f32::from(l.white_level.max(1));
+        let img = &l.image;
+        let data = (0..img.pixels())
+            .map(|i| {
+                let v = (0..img.channels).map(|c| img.sample(i, c)).max().unwrap_or(0);
+                f32::from(v) / white
+            })
+            .collect();
+        return Ok(SphereSpec::Coverage(Coverage {
+            width: img.width,
+            height: img.height,
+            data,
+        }));
     }
-    bail!("--{what} {s:?} is neither X,Y,R nor a mask file")
+    bail!("--{what} {s:?} is neither X,Y,R nor a mask file nor none")
 }
 
 impl CalibArgs {
@@ -90,10 +110,24 @@ impl CalibArgs {
             focal_px: self.focal_px,
             drop: self.drop.clone(),
             allow_missing: self.allow_missing,
+            sphere_mm: self.sphere_mm.clone(),
             ..Default::default()
         };
-        if let Some(m) = &self.mirror {
-            o.mirror = sphere_spec(m, "mirror")?;
+        if let Some((first, rest)) = self.mirror.split_first() {
+            o.mirror = sphere_spec(first, "mirror")?;
+            if matches!(o.mirror, SphereSpec::Absent) && !rest.is_empty() {
+                bail!("--mirror none cannot be combined with other --mirror spheres");
+            }
+            o.more_mirrors = rest
+                .iter()
+                .map(|m| sphere_spec(m, "mirror"))
+                .collect::<anyhow::Result<_>>()?;
+            if o.more_mirrors
+                .iter()
+                .any(|m| matches!(m, SphereSpec::Absent | SphereSpec::Auto))
+            {
+                bail!("a second --mirror must be X,Y,R or a mask");
+            }
         }
         if let Some(w) = &self.white {
             let p = Path::new(w);
@@ -115,6 +149,12 @@ impl CalibArgs {
             if !(f.is_finite() && f > 0.0) {
                 bail!("--focal-px must be a positive number");
             }
+        }
+        if o.sphere_mm.iter().any(|d| !(d.is_finite() && *d > 0.0)) {
+            bail!("--sphere-mm must be positive diameters in mm");
+        }
+        if let Some(p) = &self.station {
+            o.station = Some(StationFile::read(p)?);
         }
         Ok(o)
     }

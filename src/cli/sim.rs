@@ -11,7 +11,7 @@ use serde_json::json;
 use rgbn::camera::sim::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::capture::{self, CaptureOptions};
 use rgbn::dome::sim::SimDome;
-use rgbn::sim::{truth, LightRig, Projection, SceneKind, SimConfig, SimWorld};
+use rgbn::sim::{truth, Degrade, LightRig, Projection, SceneKind, SimConfig, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
 
 #[derive(Debug, Clone, Args)]
@@ -58,6 +58,12 @@ pub struct SceneArgs {
     /// Stamp each frame with its light's signature (top-left pixels).
     #[arg(long)]
     pub signature: bool,
+    /// Calibration scene: shift the spheres this fraction of the frame width off the optical axis.
+    #[arg(long, default_value_t = 0.0, value_name = "FRACTION")]
+    pub off_axis: f64,
+    /// Degrade the frames like real photographs: streaks, bloom, room, secondary, jpeg[=Q], or all.
+    #[arg(long, value_name = "LIST")]
+    pub degrade: Option<String>,
 }
 
 impl SceneArgs {
@@ -87,6 +93,15 @@ impl SceneArgs {
             Some(f) if f.is_finite() && f > 0.0 => Projection::Perspective { focal_px: f },
             Some(_) => bail!("--focal-px must be positive"),
         };
+        if !(0.0..=0.35).contains(&self.off_axis) {
+            bail!("--off-axis must be between 0 and 0.35 of the frame width");
+        }
+        let degrade = match &self.degrade {
+            None => Degrade::default(),
+            Some(d) => Degrade::parse(d).with_context(|| {
+                format!("--degrade {d:?}: use streaks, bloom, room, secondary, jpeg[=Q] or all, comma-separated")
+            })?,
+        };
         Ok(SimConfig {
             scene,
             width: w,
@@ -99,6 +114,8 @@ impl SceneArgs {
             projection,
             mirrors: if self.two_mirrors { 2 } else { 1 },
             signature: self.signature,
+            off_axis: self.off_axis,
+            degrade,
         })
     }
 }

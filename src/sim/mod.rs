@@ -4,7 +4,9 @@
 //! `dome::sim`): the dome records which light is on, the camera renders what that light
 //! shows. Everything is seeded and deterministic.
 
+pub mod degrade;
 pub mod eval;
+pub mod frames;
 pub mod lights;
 pub mod render;
 pub mod scene;
@@ -13,6 +15,7 @@ pub mod truth;
 
 use std::sync::{Arc, Mutex};
 
+pub use degrade::Degrade;
 pub use lights::{LightRig, SimLight};
 pub use scene::{Circle, Projection, Scene, SceneKind};
 pub use sensor::Sensor;
@@ -33,6 +36,11 @@ pub struct SimConfig {
     pub mirrors: usize,
     /// Stamp each frame with its light's signature (see `render::stamp_signature`).
     pub signature: bool,
+    /// Calibration scene only: shift the spheres this fraction of the frame width away
+    /// from the optical axis (0 = the usual placement).
+    pub off_axis: f64,
+    /// What real photographs do to a mirror sphere (off by default).
+    pub degrade: Degrade,
 }
 
 impl Default for SimConfig {
@@ -49,6 +57,8 @@ impl Default for SimConfig {
             projection: Projection::Orthographic,
             mirrors: 1,
             signature: false,
+            off_axis: 0.0,
+            degrade: Degrade::default(),
         }
     }
 }
@@ -66,12 +76,13 @@ pub struct SimWorld {
 
 impl SimWorld {
     pub fn new(config: SimConfig) -> Arc<Self> {
-        let scene = Scene::build(
+        let scene = Scene::build_placed(
             config.scene,
             config.width,
             config.height,
             config.projection,
             config.mirrors,
+            config.off_axis,
         );
         let center = [config.width as f64 / 2.0, -(config.height as f64) / 2.0, 0.0];
         let lights = lights::make_lights(config.lights, config.rig, config.seed, center, config.width as f64);
@@ -101,6 +112,14 @@ impl SimWorld {
         let seed = self.config.seed.wrapping_mul(0x5851_F42D_4C95_7F2D)
             ^ light.map_or(0xDA7C, |k| (k as u64 + 1).wrapping_mul(0x2545_F491_4F6C_DD1D));
         let mut img = render::render_frame(&self.scene, l, &self.sensor, exposure, seed);
+        degrade::apply(
+            &mut img,
+            &self.scene,
+            l,
+            &self.config.degrade,
+            seed,
+            self.sensor.white_level(),
+        );
         if self.config.signature {
             render::stamp_signature(&mut img, light, self.sensor.white_level());
         }

@@ -133,6 +133,20 @@ fn default_albedo(x: f64, y: f64, part: usize, sx: f64) -> ([f32; 3], f32) {
 impl Scene {
     /// Build a scene of `width` x `height` pixels.
     pub fn build(kind: SceneKind, width: usize, height: usize, projection: Projection, mirrors: usize) -> Self {
+        Self::build_placed(kind, width, height, projection, mirrors, 0.0)
+    }
+
+    /// [`Self::build`], with the calibration scene's spheres shifted `off_axis` of the
+    /// frame width away from the optical axis (the mirror up-left, the white sphere
+    /// down-right), to test perspective view rays.
+    pub fn build_placed(
+        kind: SceneKind,
+        width: usize,
+        height: usize,
+        projection: Projection,
+        mirrors: usize,
+        off_axis: f64,
+    ) -> Self {
         let n = width * height;
         let mut s = Self {
             kind,
@@ -203,13 +217,21 @@ impl Scene {
             }
             SceneKind::Calib => {
                 let r = 0.2 * w.min(h);
+                let (mirror_at, white_at) = if off_axis > 0.0 {
+                    (
+                        [(0.5 - off_axis) * w, -(0.5 - off_axis / 3.0) * h, 0.0],
+                        [(0.5 + off_axis) * w, -(0.5 + off_axis / 3.0) * h, 0.0],
+                    )
+                } else {
+                    ([0.3 * w, -0.5 * h, 0.0], [0.72 * w, -0.5 * h, 0.0])
+                };
                 s.spheres.push(SphereBody {
-                    center: [0.3 * w, -0.5 * h, 0.0],
+                    center: mirror_at,
                     radius: r,
                     mirror: true,
                 });
                 s.spheres.push(SphereBody {
-                    center: [0.72 * w, -0.5 * h, 0.0],
+                    center: white_at,
                     radius: r,
                     mirror: false,
                 });

@@ -1,0 +1,312 @@
+//! From resolved spheres to per-light results: highlight directions on every mirror,
+//! near-light positions where two mirrors see the light, intensities and the
+//! Lambertian cross-check from the white sphere, dome cross-check from a station file,
+//! and the refusal to guess a light whose highlight is missing.
+
+use serde_json::{json, Map, Value};
+
+use super::highlight::{self, Highlight};
+use super::near::{self, MirrorGeom};
+use super::view::ViewModel;
+use super::{
+    stats, white, CalibOptions, Calibration, Light, LightSource, Lights, Resolved, SphereOrigins, SpheresReport,
+};
+use crate::geom::{self, Vec3};
+use crate::stack::Stack;
+use crate::{Error, Result};
+
+/// Near-light positions are reported only when the rays cross at least this steeply.
+const MIN_BASELINE_DEG: f64 = 0.5;
+
+pub(super) fn lights(
+    stack: &Stack,
+    white_src: &Stack,
+    opts: &CalibOptions,
+    view: &ViewModel,
+    spheres: Resolved,
+) -> Result<Calibration> {
+    let k_n = stack.len();
+    let background = stats::median(stack);
+    let noise = stats::noise_sigma(&background, stack.width, stack.height);
+    let dome = opts.station.as_ref().and_then(|s| s.dome.as_ref());
+    if let Some(d) = dome {
+        if d.lights.len() != k_n {
+            return Err(Error::Calibration(format!(
+                "the station's dome has {} lights but the stack has {k_n} frames",
+                d.lights.len()
+            )));
+        }
+    }
+    // Highlights per mirror per frame.
+    let hls: Vec<Vec<Option<std::result::Result<Highlight, highlight::Missing>>>> = spheres
+        .mirrors
+        .iter()
+        .map(|(m, _)| {
+            (0..k_n)
+                .map(|k| {
+                    (!opts.drop.contains(&k)).then(|| highlight::locate(stack, k, m.circle, view, &background, noise))
+                })
+                .collect()
+        })
+        .collect();
+    let mirror_dir = |k: usize| -> Option<(Vec3, usize, f64)> {
+        hls.iter().enumerate().find_map(|(s, v)| match &v[k] {
+            Some(Ok(h)) => Some((h.direction, s, h.confidence)),
+            _ => None,
+        })
+    };
+    let geoms = mirror_geoms(&spheres, opts, view);
+    let mut notes = Vec::new();
+    // Directions first (the white sphere's intensities need them).
+    let mut dirs: Vec<Option<Vec3>> = vec![None; k_n];
+    let mut positions: Vec<Option<near::Triangulated>> = vec![None; k_n];
+    for k in 0..k_n {
+        if opts.drop.contains(&k) {
+            continue;
+        }
+        dirs[k] = mirror_dir(k).map(|d| d.0);
+        if let Some(g) = &geoms {
+            let rays: Vec<(Vec3, Vec3)> = hls
+                .iter()
+                .zip(&g.mirrors)
+                .filter_map(|(v, m)| match &v[k] {
+                    Some(Ok(h)) => near::reflected_ray(view, *m, h.x, h.y, g.per_px),
+                    _ => None,
+                })
+                .collect();
+            if rays.len() >= 2 {
+                positions[k] = near::closest_point(&rays).filter(|t| t.baseline_deg >= MIN_BASELINE_DEG);
+                // With a position, the direction is the one from the scene centre.
+                if let Some(t) = positions[k] {
+                    dirs[k] = geom::normalize(geom::sub(t.position, g.scene_center)).or(dirs[k]);
+                }
+            }
+        }
+        if dirs[k].is_none() && spheres.mirrors.is_empty() {
+            dirs[k] = dome.and_then(|d| d.lights[k].unit_direction());
+        }
+    }
+    let wfits = match &spheres.white {
+        Some((w, _)) => white::fit_all(white_src, w.circle, view, &dirs),
+        None => vec![None; k_n],
+    };
+    if spheres.white.is_none() {
+        notes.push("no white sphere: intensities are taken as equal".to_string());
+    }
+    let mut out = Vec::new();
+    let mut skipped = Vec::new();
+    let mut missing = Vec::new();
+    let mut marks = Vec::new();
+    for (k, frame) in stack.frames.iter().enumerate() {
+        let file = frame.meta.file.clone();
+        if opts.drop.contains(&k) {
+            skipped.push((file, "dropped by the operator".to_string()));
+            continue;
+        }
+        let wf = wfits[k].as_ref();
+        let (direction, source, confidence) = match (mirror_dir(k), dirs[k]) {
+            (Some((_, _, conf)), Some(d)) => (d, LightSource::Mirror, conf),
+            (None, _) if !spheres.mirrors.is_empty() => {
+                let reason = hls
+                    .iter()
+                    .find_map(|v| match &v[k] {
+                        Some(Err(m)) => Some(m.reason.clone()),
+                        _ => None,
+                    })
+                    .unwrap_or_else(|| "no highlight".into());
+                missing.push(format!("frame {file} (light {k}): {reason}"));
+                skipped.push((file, reason));
+                continue;
+            }
+            (_, Some(d)) if dome.is_some() => (d, LightSource::Dome, 1.0),
+            _ => match wf.and_then(|f| f.fit_direction) {
+                Some(d) => (d, LightSource::White, white_confidence(wf)),
+                None => {
+                    let reason = "the white sphere gives no direction (too dark or clipped)".to_string();
+                    missing.push(format!("frame {file} (light {k}): {reason}"));
+                    skipped.push((file, reason));
+                    continue;
+                }
+            },
+        };
+        let mut diag = Map::new();
+        for (s, v) in hls.iter().enumerate() {
+            match &v[k] {
+                Some(Ok(h)) => {
+                    marks.push((h.x, h.y));
+                    let key = if s == 0 {
+                        "highlight".to_string()
+                    } else {
+                        format!("highlight_{s}")
+                    };
+                    diag.insert(key, serde_json::to_value(h).unwrap_or_default());
+                }
+                Some(Err(m)) if s > 0 => {
+                    diag.insert(format!("highlight_{s}_missing"), m.reason.clone().into());
+                }
+                _ => {}
+            }
+        }
+        let intensity = match wf {
+            Some(f) => {
+                if let Some(fd) = f.fit_direction {
+                    diag.insert("white_fit_angle_deg".into(), geom::angle_deg(fd, direction).into());
+                }
+                diag.insert("white_fit_residual_rel".into(), f.fit_residual_rel.into());
+                diag.insert("white_pixels".into(), f.pixels.into());
+                f.rgb
+            }
+            None if spheres.white.is_some() => {
+                let reason = "the white sphere is too dark or clipped under this light".to_string();
+                missing.push(format!("frame {file} (light {k}): {reason}"));
+                skipped.push((file, reason));
+                continue;
+            }
+            None => [1.0; 3],
+        };
+        if let Some(dl) = dome.and_then(|d| d.lights[k].unit_direction()) {
+            diag.insert("dome_angle_deg".into(), geom::angle_deg(dl, direction).into());
+        }
+        if let Some(t) = positions[k] {
+            diag.insert(
+                "triangulation".into(),
+                json!({"miss": t.miss, "baseline_deg": t.baseline_deg}),
+            );
+        }
+        out.push(Light {
+            id: k,
+            file,
+            direction,
+            intensity,
+            position: positions[k].map(|t| t.position),
+            confidence,
+            source,
+            diagnostics: Some(Value::Object(diag)),
+        });
+    }
+    if !missing.is_empty() && !opts.allow_missing {
+        return Err(Error::Calibration(format!(
+            "{} light(s) unusable, first {}; use --allow-missing to leave them out or --drop to drop them",
+            missing.len(),
+            missing[0]
+        )));
+    }
+    if out.len() < 3 {
+        return Err(Error::Calibration(format!(
+            "only {} usable lights; photometric stereo needs at least 3",
+            out.len()
+        )));
+    }
+    if spheres.white.is_some() {
+        // Relative to the brightest channel of the brightest light.
+        let max = out.iter().flat_map(|l| l.intensity).fold(0.0, f64::max);
+        if max <= 0.0 {
+            return Err(Error::Calibration("the white sphere is black in every frame".into()));
+        }
+        for l in &mut out {
+            l.intensity = l.intensity.map(|v| (v / max).max(1e-6));
+        }
+    }
+    let positions_frame = geoms
+        .as_ref()
+        .filter(|_| positions.iter().any(Option::is_some))
+        .map(|g| g.describe.clone());
+    for n in &notes {
+        tracing::warn!("{n}");
+    }
+    Ok(Calibration {
+        lights: Lights { lights: out },
+        spheres: SpheresReport {
+            mirrors: spheres.mirrors.iter().map(|m| m.0).collect(),
+            white: spheres.white.as_ref().map(|w| w.0),
+            focal_px: view.focal_px,
+            principal_px: view.focal_px.map(|_| view.principal),
+            origin: SphereOrigins {
+                mirrors: spheres.mirrors.iter().map(|m| m.1.clone()).collect(),
+                white: spheres.white.as_ref().map(|w| w.1.clone()),
+            },
+            positions: positions_frame,
+            notes,
+        },
+        skipped,
+        marks,
+    })
+}
+
+fn white_confidence(f: Option<&white::WhiteFit>) -> f64 {
+    // A white sphere pins a direction to a degree or two at best.
+    f.map_or(0.0, |f| (0.5 * (1.0 - 5.0 * f.fit_residual_rel)).clamp(0.05, 0.5))
+}
+
+/// Mirror geometry in output units, when there are two or more mirrors.
+struct Geoms {
+    mirrors: Vec<MirrorGeom>,
+    /// Output units per image pixel (orthographic only).
+    per_px: f64,
+    scene_center: Vec3,
+    describe: String,
+}
+
+fn mirror_geoms(spheres: &Resolved, opts: &CalibOptions, view: &ViewModel) -> Option<Geoms> {
+    if spheres.mirrors.len() < 2 {
+        return None;
+    }
+    let first = spheres.mirrors[0].0.circle;
+    let mm = |s: usize| opts.sphere_mm.get(s).copied();
+    match view.focal_px {
+        None => {
+            // Image pixels, or mm when the first mirror's diameter is known.
+            let per_px = mm(0).map_or(1.0, |d| 0.5 * d / first.r);
+            let mirrors = spheres
+                .mirrors
+                .iter()
+                .map(|(m, _)| MirrorGeom {
+                    circle: m.circle,
+                    radius: m.circle.r * per_px,
+                })
+                .collect();
+            let (w, h) = (2.0 * view.principal.0, 2.0 * view.principal.1);
+            let units = if mm(0).is_some() { "mm" } else { "px" };
+            Some(Geoms {
+                mirrors,
+                per_px,
+                scene_center: geom::scale([0.5 * w, -0.5 * h, 0.0], per_px),
+                describe: format!(
+                    "image frame (x = col, y = -row, z towards the camera, z = 0 on the plane of the sphere centres), {units}"
+                ),
+            })
+        }
+        Some(_) => {
+            // Camera frame in radii of the first mirror, or mm with known diameters.
+            let with_mm = spheres.mirrors.iter().enumerate().all(|(s, _)| mm(s).is_some());
+            let mirrors: Vec<MirrorGeom> = spheres
+                .mirrors
+                .iter()
+                .enumerate()
+                .map(|(s, (m, _))| MirrorGeom {
+                    circle: m.circle,
+                    radius: if with_mm { 0.5 * mm(s).unwrap_or(1.0) } else { 1.0 },
+                })
+                .collect();
+            // The scene centre: on the optical axis at the mean depth of the sphere centres.
+            let depth = mirrors
+                .iter()
+                .filter_map(|m| view.sphere_center(m.circle).map(|c| c[2] * m.radius))
+                .sum::<f64>()
+                / mirrors.len() as f64;
+            let ray = view.ray(view.principal.0, view.principal.1);
+            let center = geom::scale(ray, depth / ray[2]);
+            let units = if with_mm {
+                "mm"
+            } else {
+                "radii of the first mirror sphere"
+            };
+            Some(Geoms {
+                mirrors,
+                per_px: 1.0,
+                scene_center: center,
+                describe: format!("camera frame (camera at the origin, x right, y up, z towards the camera), {units}"),
+            })
+        }
+    }
+}
