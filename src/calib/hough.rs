@@ -101,7 +101,7 @@ pub fn candidates(
         let (x, y) = (i % w, i / w);
         let near = peaks
             .iter()
-            .any(|&(px, py)| (px as f64 - x as f64).hypot(py as f64 - y as f64) < 0.5 * r_min);
+            .any(|&(px, py)| (px as f64 - x as f64).hypot(py as f64 - y as f64) < r_min);
         if !near {
             peaks.push((x, y));
         }

@@ -100,14 +100,14 @@ pub fn apply(img: &mut Image16, scene: &Scene, light: Option<&SimLight>, d: &Deg
         .filter(|&k| scene.spheres[k].mirror)
         .map(|k| scene.circle(k))
         .collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xDE6_4ADE);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0DE6_4ADE);
     if d.room {
         // The lit room seen in the mirror (ceiling brighter than floor), anti-aliased at
         // the rim, then some windows. Fixed per scene: the same in every frame.
         for c in &mirrors {
             room_environment(img, white, *c);
         }
-        let mut fixed = ChaCha8Rng::seed_from_u64(0x400_3);
+        let mut fixed = ChaCha8Rng::seed_from_u64(0x4003);
         for c in &mirrors {
             for w in 0..3 {
                 let a = fixed.random_range(0.0..std::f64::consts::TAU);

@@ -1,0 +1,234 @@
+//! `rgbn calibrate` through the binary: outputs, flags, the station file and the
+//! refusals (a frame without highlight, no sphere found), each a one-line error naming
+//! what is wrong and a non-zero exit.
+
+mod common;
+
+use std::path::Path;
+
+use rgbn::sim::truth;
+
+fn sim(dir: &Path, extra: &[&str]) {
+    let mut args = vec!["sim", "--scene", "calib", "--size", "320x240", "--lights", "8", "--out"];
+    args.push(dir.to_str().unwrap());
+    args.extend_from_slice(extra);
+    common::run_json(&args);
+}
+
+fn one_line_error(args: &[&str], needle: &str) {
+    let o = common::run(args);
+    assert!(!o.status.success(), "{args:?} should fail");
+    let err = String::from_utf8_lossy(&o.stderr);
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one line on stderr, got: {err}");
+    assert!(
+        lines[0].starts_with("error: ") && lines[0].contains(needle),
+        "{needle:?} not in {err}"
+    );
+}
+
+#[test]
+fn calibrate_writes_every_output_and_a_summary() {
+    let d = tempfile::tempdir().unwrap();
+    let s = d.path().join("s");
+    sim(&s, &[]);
+    let out = d.path().join("cal");
+    let v = common::run_json(&[
+        "calibrate",
+        s.to_str().unwrap(),
+        "--out",
+        out.join("lights.lp").to_str().unwrap(),
+    ]);
+    for f in ["lights.lp", "lights.json", "spheres.json", "calib-overlay.png"] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    assert_eq!(v["lights"], 8);
+    assert_eq!(v["spheres"]["origin"]["mirrors"][0], "auto");
+    assert_eq!(v["spheres"]["origin"]["white"], "auto");
+    assert!(v["white_fit_angle_deg"]["mean"].as_f64().unwrap() < 1.0);
+    let lp = std::fs::read_to_string(out.join("lights.lp")).unwrap();
+    assert!(lp.starts_with("8\n001.png "), "{lp}");
+    // Per-light diagnostics: the highlight, the white-sphere cross-check.
+    let lj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("lights.json")).unwrap()).unwrap();
+    let d0 = &lj["lights"][0]["diagnostics"];
+    for key in ["highlight", "white_fit_angle_deg", "white_pixels"] {
+        assert!(d0.get(key).is_some(), "diagnostics lack {key}: {d0}");
+    }
+    let sj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("spheres.json")).unwrap()).unwrap();
+    assert!(sj["mirrors"][0]["confidence"].as_f64().unwrap() > 0.5);
+}
+
+#[test]
+fn a_missing_highlight_names_the_frame_and_fails_unless_allowed() {
+    let d = tempfile::tempdir().unwrap();
+    let s = d.path().join("s");
+    sim(&s, &[]);
+    // Light 3 never fired: its frame is the dark frame.
+    std::fs::copy(s.join("dark.png"), s.join("004.png")).unwrap();
+    let out = d.path().join("cal/lights.lp");
+    one_line_error(
+        &["calibrate", s.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        "frame 004.png (light 3): no highlight",
+    );
+    let v = common::run_json(&[
+        "calibrate",
+        s.to_str().unwrap(),
+        "--allow-missing",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(v["lights"], 7);
+    assert_eq!(v["skipped"][0][0], "004.png");
+    // Dropping it by hand works the same way.
+    let v = common::run_json(&[
+        "calibrate",
+        s.to_str().unwrap(),
+        "--drop",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(v["lights"], 7);
+}
+
+#[test]
+fn no_sphere_in_view_is_a_clear_error() {
+    let d = tempfile::tempdir().unwrap();
+    let inp = d.path().join("flat");
+    std::fs::create_dir_all(&inp).unwrap();
+    for k in 0..4 {
+        let img = rgbn::stack::Image16 {
+            width: 64,
+            height: 48,
+            channels: 1,
+            data: (0..64 * 48).map(|i| 3000 + (i % 7) as u16 * 10 + k * 5).collect(),
+        };
+        rgbn::stack::image_io::save_png16(&inp.join(format!("f{k}.png")), &img).unwrap();
+    }
+    one_line_error(
+        &["calibrate", inp.to_str().unwrap()],
+        "found neither a mirror sphere nor a white sphere",
+    );
+}
+
+#[test]
+fn station_file_pins_spheres_and_camera() {
+    let d = tempfile::tempdir().unwrap();
+    let s = d.path().join("s");
+    sim(&s, &["--focal-px", "600", "--off-axis", "0.25"]);
+    let t = truth::read(&s).unwrap();
+    let circle = |kind: &str| {
+        let c = t.spheres.iter().find(|x| x.kind == kind).unwrap().circle;
+        serde_json::json!([c.x, c.y, c.r])
+    };
+    let station = serde_json::json!({
+        "name": "test rig",
+        "camera": {"focal_px": 600.0},
+        "spheres": [
+            {"kind": "mirror", "circle": circle("mirror")},
+            {"kind": "white", "circle": circle("white")}
+        ],
+        "dome": {"lights": t.lights.lights.iter().map(|l| serde_json::json!({"direction": l.direction})).collect::<Vec<_>>()}
+    });
+    let sp = d.path().join("station.json");
+    std::fs::write(&sp, serde_json::to_string_pretty(&station).unwrap()).unwrap();
+    let out = d.path().join("cal/lights.lp");
+    let v = common::run_json(&[
+        "calibrate",
+        s.to_str().unwrap(),
+        "--station",
+        sp.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(v["spheres"]["origin"]["mirrors"][0], "pinned");
+    assert_eq!(v["spheres"]["focal_px"], 600.0);
+    // The mirror agrees with the dome's nominal directions.
+    let dome = v["dome_angle_deg"]["max"].as_f64().unwrap();
+    assert!(dome < 0.5, "dome angle {dome}");
+    // A dome of the wrong size is refused.
+    let mut bad = station.clone();
+    bad["dome"]["lights"].as_array_mut().unwrap().pop();
+    std::fs::write(&sp, serde_json::to_string(&bad).unwrap()).unwrap();
+    one_line_error(
+        &[
+            "calibrate",
+            s.to_str().unwrap(),
+            "--station",
+            sp.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        "the station's dome has 7 lights but the stack has 8 frames",
+    );
+    // A station file with a typo names it.
+    std::fs::write(&sp, r#"{"spheres": [{"kind": "mirror", "cirle": [1, 2, 3]}]}"#).unwrap();
+    one_line_error(
+        &["calibrate", s.to_str().unwrap(), "--station", sp.to_str().unwrap()],
+        "unknown field `cirle`",
+    );
+}
+
+#[test]
+fn dome_geometry_alone_gives_the_directions() {
+    let d = tempfile::tempdir().unwrap();
+    let s = d.path().join("s");
+    sim(&s, &[]);
+    let t = truth::read(&s).unwrap();
+    let station = serde_json::json!({
+        "dome": {"lights": t.lights.lights.iter().map(|l| serde_json::json!({"direction": l.direction})).collect::<Vec<_>>()}
+    });
+    let sp = d.path().join("station.json");
+    std::fs::write(&sp, station.to_string()).unwrap();
+    let out = d.path().join("cal");
+    common::run_json(&[
+        "calibrate",
+        s.to_str().unwrap(),
+        "--station",
+        sp.to_str().unwrap(),
+        "--mirror",
+        "none",
+        "--out",
+        out.join("lights.lp").to_str().unwrap(),
+    ]);
+    let lj: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("lights.json")).unwrap()).unwrap();
+    assert!(lj["lights"].as_array().unwrap().iter().all(|l| l["source"] == "dome"));
+}
+
+#[test]
+fn a_white_sphere_without_mirror_must_be_asked_for() {
+    let d = tempfile::tempdir().unwrap();
+    let s = d.path().join("s");
+    sim(&s, &[]);
+    let t = truth::read(&s).unwrap();
+    let w = t.spheres.iter().find(|x| x.kind == "mirror").unwrap().circle;
+    // Paint the mirror sphere out of every frame: only the white sphere is left.
+    for k in 1..=8 {
+        let p = s.join(format!("{k:03}.png"));
+        let mut img = rgbn::stack::image_io::load(&p, Default::default()).unwrap().image;
+        for row in 0..img.height {
+            for col in 0..img.width {
+                if (col as f64 + 0.5 - w.x).hypot(row as f64 + 0.5 - w.y) < w.r + 3.0 {
+                    for c in 0..img.channels {
+                        img.data[(row * img.width + col) * img.channels + c] = 0;
+                    }
+                }
+            }
+        }
+        rgbn::stack::image_io::save_png16(&p, &img).unwrap();
+    }
+    one_line_error(
+        &["calibrate", s.to_str().unwrap()],
+        "found a white sphere but no mirror sphere",
+    );
+    let out = d.path().join("cal/lights.lp");
+    let v = common::run_json(&[
+        "calibrate",
+        s.to_str().unwrap(),
+        "--mirror",
+        "none",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(v["lights"], 8);
+}
