@@ -184,13 +184,59 @@ fn position_errors(
     let mut rel = Vec::new();
     for l in &cal.lights.lights {
         let truth = t.lights.lights.iter().find(|x| x.file == l.file).unwrap();
-        let (p, q) = (to_truth_frame(l.position.expect("a position")), truth.position.unwrap());
+        // Lights whose two rays cross too shallowly for a distance carry no position.
+        let Some(p) = l.position else { continue };
+        let (p, q) = (to_truth_frame(p), truth.position.unwrap());
         rel.push(geom::norm(geom::sub(p, q)) / geom::norm(geom::sub(q, origin)));
     }
+    let with = rel.len() as f64 / cal.lights.len() as f64;
+    eprintln!("{:.0}% of the lights triangulated", 100.0 * with);
+    assert!(with >= 0.75, "only {:.0}% of the lights have a position", 100.0 * with);
     (
         rel.iter().sum::<f64>() / rel.len() as f64,
         rel.iter().copied().fold(0.0, f64::max),
     )
+}
+
+#[test]
+fn large_sphere_in_a_degraded_jpeg_is_well_within_the_photograph_target() {
+    // A 1024x768 frame puts a 154 px radius mirror in view: the real-photograph
+    // target is 0.7° mean with automatic detection.
+    let cfg = SimConfig {
+        width: 1024,
+        height: 768,
+        bits: 8,
+        seed: 7,
+        degrade: Degrade {
+            jpeg_quality: Some(75),
+            ..Degrade::all()
+        },
+        ..calib_scene()
+    };
+    let (stack, t) = stack_of(&cfg, false);
+    let cal = calib::calibrate(&stack, &CalibOptions::default()).unwrap();
+    let e = errors(&cal, &t);
+    report("1024x768 JPEG q75, every degradation", &e);
+    assert_eq!(e.light.matched, 32);
+    assert!(
+        e.light.mean_dir_deg <= 0.3 && e.light.max_dir_deg <= 0.8,
+        "{:?}",
+        e.light
+    );
+}
+
+#[test]
+fn two_mirrors_under_distant_lights_report_no_positions() {
+    let cfg = SimConfig {
+        mirrors: 2,
+        lights: 12,
+        ..calib_scene()
+    };
+    let (stack, _) = stack_of(&cfg, true);
+    let cal = calib::calibrate(&stack, &CalibOptions::default()).unwrap();
+    assert_eq!(cal.spheres.mirrors.len(), 2);
+    // Parallel rays within the noise: a distance would be a guess.
+    assert!(cal.lights.lights.iter().all(|l| l.position.is_none()));
 }
 
 #[test]

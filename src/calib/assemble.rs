@@ -15,9 +15,6 @@ use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 use crate::{Error, Result};
 
-/// Near-light positions are reported only when the rays cross at least this steeply.
-const MIN_BASELINE_DEG: f64 = 0.5;
-
 pub(super) fn lights(
     stack: &Stack,
     white_src: &Stack,
@@ -75,7 +72,9 @@ pub(super) fn lights(
                 })
                 .collect();
             if rays.len() >= 2 {
-                positions[k] = near::closest_point(&rays).filter(|t| t.baseline_deg >= MIN_BASELINE_DEG);
+                let radii: Vec<f64> = g.mirrors.iter().map(|m| m.circle.r).collect();
+                let least = near::min_baseline_deg(&radii);
+                positions[k] = near::closest_point(&rays).filter(|t| t.baseline_deg >= least);
                 // With a position, the direction is the one from the scene centre.
                 if let Some(t) = positions[k] {
                     dirs[k] = geom::normalize(geom::sub(t.position, g.scene_center)).or(dirs[k]);
@@ -84,6 +83,31 @@ pub(super) fn lights(
         }
         if dirs[k].is_none() && spheres.mirrors.is_empty() {
             dirs[k] = dome.and_then(|d| d.lights[k].unit_direction());
+        }
+    }
+    // Lights whose rays crossed too shallowly: when the others stand on a common dome,
+    // put them on it along their primary mirror ray (flagged in their diagnostics).
+    let mut on_dome = vec![false; k_n];
+    if let Some(g) = &geoms {
+        if let Some(radius) = common_dome_radius(&positions, g.scene_center) {
+            for k in 0..k_n {
+                if positions[k].is_some() || opts.drop.contains(&k) {
+                    continue;
+                }
+                let Some(Ok(h)) = &hls[0][k] else { continue };
+                let Some((o, d)) = near::reflected_ray(view, g.mirrors[0], h.x, h.y, g.per_px) else {
+                    continue;
+                };
+                if let Some(p) = near::ray_sphere(o, d, g.scene_center, radius) {
+                    positions[k] = Some(near::Triangulated {
+                        position: p,
+                        miss: f64::NAN,
+                        baseline_deg: 0.0,
+                    });
+                    dirs[k] = geom::normalize(geom::sub(p, g.scene_center)).or(dirs[k]);
+                    on_dome[k] = true;
+                }
+            }
         }
     }
     let wfits = match &spheres.white {
@@ -168,10 +192,12 @@ pub(super) fn lights(
             diag.insert("dome_angle_deg".into(), geom::angle_deg(dl, direction).into());
         }
         if let Some(t) = positions[k] {
-            diag.insert(
-                "triangulation".into(),
-                json!({"miss": t.miss, "baseline_deg": t.baseline_deg}),
-            );
+            let how = if on_dome[k] {
+                json!({"from": "the dome radius of the triangulated lights, along the first mirror's ray"})
+            } else {
+                json!({"from": "two mirror rays", "miss": t.miss, "baseline_deg": t.baseline_deg})
+            };
+            diag.insert("position".into(), how);
         }
         out.push(Light {
             id: k,
@@ -231,6 +257,24 @@ pub(super) fn lights(
         skipped,
         marks,
     })
+}
+
+/// The common distance of the triangulated lights from the scene centre, when at least
+/// three were triangulated and their distances agree to 10% (a dome).
+fn common_dome_radius(positions: &[Option<near::Triangulated>], center: Vec3) -> Option<f64> {
+    let mut d: Vec<f64> = positions
+        .iter()
+        .flatten()
+        .map(|t| geom::norm(geom::sub(t.position, center)))
+        .collect();
+    if d.len() < 3 {
+        return None;
+    }
+    d.sort_by(f64::total_cmp);
+    let med = d[d.len() / 2];
+    let mut dev: Vec<f64> = d.iter().map(|x| (x - med).abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    (1.4826 * dev[dev.len() / 2] <= 0.1 * med).then_some(med)
 }
 
 fn white_confidence(f: Option<&white::WhiteFit>) -> f64 {

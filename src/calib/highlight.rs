@@ -104,7 +104,8 @@ impl Patch {
                 let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
                 p.inside[j] = view
                     .sphere_normal(c, px, py)
-                    .is_some_and(|n| geom::dot(n, view.to_camera(px, py)) > (3.0 / c.r.max(3.0)).sqrt());
+                    .is_some_and(|n| geom::dot(n, view.to_camera(px, py)) > (3.0 / c.r.max(3.0)).sqrt())
+                    && !dark_clipped(stack, i);
             }
         }
         Some(p)
@@ -124,6 +125,15 @@ impl Patch {
             })
         })
     }
+}
+
+/// A pixel already clipped in the dark frame (a lamp or window in the room) says nothing
+/// about any light, and after dark subtraction it flickers between full scale and zero.
+fn dark_clipped(stack: &Stack, i: usize) -> bool {
+    stack.dark.as_ref().is_some_and(|d| {
+        let white = u32::from(stack.white_level) * 98 / 100;
+        (0..d.channels).any(|c| u32::from(d.sample(i, c)) >= white)
+    })
 }
 
 /// Connected (8-neighbour) components of `on`, as pixel lists.
@@ -266,7 +276,9 @@ pub fn locate(
     // Rivals: other blobs not within a few pixels of the main one.
     let (mcx, mcy) = centroid(&p, main);
     let main_r = (main.len() as f64 / std::f64::consts::PI).sqrt();
-    let clipped = |b: &[usize]| b.iter().any(|&j| p.raw[j] >= 0.98);
+    // Clipped in this frame and not in the static image (a saturated window in the room
+    // is clipped in every frame and says nothing about this light).
+    let clipped = |b: &[usize]| b.iter().any(|&j| p.raw[j] >= 0.98 && p.raw[j] - p.v[j] < 0.9);
     let main_clipped = clipped(main);
     let mut rival = 0.0f64;
     let mut rival_at = (0.0, 0.0);

@@ -54,6 +54,21 @@ pub fn reflected_ray(view: &ViewModel, m: MirrorGeom, x: f64, y: f64, per_px: f6
     Some((origin, l))
 }
 
+/// Highlight centres are good to about this many pixels on real frames.
+pub const HIGHLIGHT_PX: f64 = 0.25;
+
+/// The least angle between reflected rays for a distance to mean anything: four times
+/// the rays' combined direction noise (a highlight error of `HIGHLIGHT_PX` on a sphere of
+/// radius `r` px turns the reflected ray by about `2 · HIGHLIGHT_PX / r`). Below it the
+/// light is, within the noise, at infinity, and no position is reported.
+pub fn min_baseline_deg(radii_px: &[f64]) -> f64 {
+    let noise: f64 = radii_px
+        .iter()
+        .map(|r| (2.0 * HIGHLIGHT_PX / r.max(1.0)).to_degrees())
+        .sum();
+    (4.0 * noise).max(1.0)
+}
+
 /// The point closest to every ray (least squares), or `None` when the rays are parallel.
 pub fn closest_point(rays: &[(Vec3, Vec3)]) -> Option<Triangulated> {
     if rays.len() < 2 {
@@ -96,6 +111,20 @@ pub fn closest_point(rays: &[(Vec3, Vec3)]) -> Option<Triangulated> {
         miss,
         baseline_deg: baseline,
     })
+}
+
+/// Where the ray from `o` along unit `d` leaves the sphere of `radius` about `center`
+/// (the ray starts inside it: a light on a dome seen from a sphere under it).
+pub fn ray_sphere(o: Vec3, d: Vec3, center: Vec3, radius: f64) -> Option<Vec3> {
+    let oc = geom::sub(o, center);
+    let b = geom::dot(oc, d);
+    let c = geom::dot(oc, oc) - radius * radius;
+    let disc = b * b - c;
+    if disc < 0.0 {
+        return None;
+    }
+    let t = -b + disc.sqrt();
+    (t > 0.0).then(|| geom::add(o, geom::scale(d, t)))
 }
 
 #[cfg(test)]
