@@ -256,6 +256,7 @@ pub(super) fn lights(
         },
         skipped,
         marks,
+        white_elsewhere: opts.white_stack.is_some(),
     })
 }
 

@@ -144,6 +144,10 @@ pub struct Calibration {
     /// Highlight centres of every kept light on every mirror (for the overlay).
     #[serde(skip)]
     pub marks: Vec<(f64, f64)>,
+    /// The white sphere was found in frames of its own, not in these (the overlay does
+    /// not draw it over them).
+    #[serde(skip)]
+    pub white_elsewhere: bool,
 }
 
 impl Calibration {

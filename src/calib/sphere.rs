@@ -244,7 +244,12 @@ pub fn find_spheres(stack: &Stack, view: &ViewModel, max_mirrors: usize) -> Foun
         candidates: cands.len(),
         ..Default::default()
     };
-    let mut mirrors: Vec<&Scored> = scored.iter().filter(|s| s.inside.highlight_score >= 0.5).collect();
+    // A glossy white sphere has a compact highlight too, but its shading fits Lambert's
+    // law; a mirror's does not.
+    let mut mirrors: Vec<&Scored> = scored
+        .iter()
+        .filter(|s| s.inside.highlight_score >= 0.5 && s.inside.lambert_score < 0.8)
+        .collect();
     mirrors.sort_by(|a, b| mirror_score(b).total_cmp(&mirror_score(a)));
     for m in mirrors {
         if found.mirrors.len() >= max_mirrors {
@@ -270,7 +275,7 @@ pub fn find_spheres(stack: &Stack, view: &ViewModel, max_mirrors: usize) -> Foun
                 .iter()
                 .any(|m| (m.circle.x - c.x).hypot(m.circle.y - c.y) < m.circle.r + 0.5 * c.r)
         })
-        .filter(|s| s.inside.lambert_score > 0.9 && s.inside.highlight_score < 0.5)
+        .filter(|s| s.inside.lambert_score > 0.9)
         .max_by(|a, b| white_score(a).total_cmp(&white_score(b)));
     found.white = white.map(|s| to_found(s, s.inside.lambert_score));
     found

@@ -23,6 +23,8 @@ const INNER: f64 = 0.92;
 const MIN_NDL: f64 = 0.12;
 /// Samples at or above this fraction of full scale are clipped.
 const CLIP: f64 = 0.97;
+/// Sphere pixels used at most (see `sphere_pixels`).
+const MAX_PIXELS: usize = 40_000;
 /// Tukey's constant in robust sigmas.
 const TUKEY: f64 = 4.685;
 
@@ -45,6 +47,9 @@ pub struct WhiteFit {
 pub fn sphere_pixels(width: usize, height: usize, c: Circle, view: &ViewModel) -> Vec<(usize, Vec3)> {
     let mut out = Vec::new();
     let r = INNER * c.r;
+    // A large sphere is sampled on a grid of at most about `MAX_PIXELS` pixels: more adds
+    // memory, not accuracy.
+    let step = ((std::f64::consts::PI * r * r / MAX_PIXELS as f64).sqrt().ceil() as usize).max(1);
     let (x0, x1) = (
         (c.x - r).floor().max(0.0) as usize,
         ((c.x + r).ceil().max(0.0) as usize).min(width),
@@ -53,8 +58,8 @@ pub fn sphere_pixels(width: usize, height: usize, c: Circle, view: &ViewModel) -
         (c.y - r).floor().max(0.0) as usize,
         ((c.y + r).ceil().max(0.0) as usize).min(height),
     );
-    for y in y0..y1 {
-        for x in x0..x1 {
+    for y in (y0..y1).step_by(step) {
+        for x in (x0..x1).step_by(step) {
             let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
             if (px - c.x).hypot(py - c.y) < r {
                 if let Some(n) = view.sphere_normal(c, px, py) {

@@ -57,6 +57,7 @@ pub fn run(args: &CalibrateArgs) -> anyhow::Result<serde_json::Value> {
         "spheres": cal.spheres,
         "min_confidence": confidences.iter().copied().fold(1.0, f64::min),
         "white_fit_angle_deg": stat("white_fit_angle_deg"),
+        "white_fit_angle_deg_mean": cal.diagnostic_stats("white_fit_angle_deg").map(|s| s.0),
         "dome_angle_deg": stat("dome_angle_deg"),
         "positions": positions,
         "timings_s": {"calibrate": t.elapsed().as_secs_f64()},
