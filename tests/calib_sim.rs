@@ -5,7 +5,7 @@
 use rgbn::calib::{self, CalibOptions, Calibration, SphereSpec};
 use rgbn::geom;
 use rgbn::sim::truth::{self, Truth};
-use rgbn::sim::{eval, frames, Degrade, LightRig, Projection, SceneKind, SimConfig, SimWorld};
+use rgbn::sim::{eval, frames, Degrade, LightRig, Projection, SceneKind, SimConfig, SimExtras, SimWorld};
 use rgbn::stack::Stack;
 
 fn calib_scene() -> SimConfig {
@@ -19,7 +19,11 @@ fn calib_scene() -> SimConfig {
 }
 
 fn stack_of(cfg: &SimConfig, subtract_dark: bool) -> (Stack, Truth) {
-    let world = SimWorld::new(cfg.clone());
+    stack_with(cfg, SimExtras::default(), subtract_dark)
+}
+
+fn stack_with(cfg: &SimConfig, extras: SimExtras, subtract_dark: bool) -> (Stack, Truth) {
+    let world = SimWorld::with_extras(cfg.clone(), extras);
     let stack = frames::render_stack(&world, subtract_dark).unwrap();
     (stack, truth::truth(&world))
 }
@@ -115,10 +119,13 @@ fn calib_scene_orthographic_meets_the_bars() {
 fn calib_scene_off_axis_pinhole_meets_the_bars_with_the_focal_length() {
     let cfg = SimConfig {
         projection: Projection::Perspective { focal_px: 700.0 },
-        off_axis: 0.3,
         ..calib_scene()
     };
-    let (mut stack, t) = stack_of(&cfg, true);
+    let extras = SimExtras {
+        off_axis: 0.3,
+        ..Default::default()
+    };
+    let (mut stack, t) = stack_with(&cfg, extras, true);
     assert_eq!(stack.focal_px, Some(700.0));
     let cal = calib::calibrate(&stack, &CalibOptions::default()).unwrap();
     let e = errors(&cal, &t);
@@ -136,11 +143,14 @@ fn calib_scene_off_axis_pinhole_meets_the_bars_with_the_focal_length() {
 fn degraded_frames_like_real_photographs_still_calibrate() {
     let cfg = SimConfig {
         bits: 8,
-        degrade: Degrade::all(),
         ..calib_scene()
     };
+    let extras = SimExtras {
+        degrade: Degrade::all(),
+        ..Default::default()
+    };
     // A folder of JPEGs has no dark frame: the room's reflections stay in every frame.
-    let (stack, t) = stack_of(&cfg, false);
+    let (stack, t) = stack_with(&cfg, extras, false);
     let cal = calib::calibrate(&stack, &CalibOptions::default()).unwrap();
     let e = errors(&cal, &t);
     report(
@@ -207,13 +217,16 @@ fn large_sphere_in_a_degraded_jpeg_is_well_within_the_photograph_target() {
         height: 768,
         bits: 8,
         seed: 7,
+        ..calib_scene()
+    };
+    let extras = SimExtras {
         degrade: Degrade {
             jpeg_quality: Some(75),
             ..Degrade::all()
         },
-        ..calib_scene()
+        ..Default::default()
     };
-    let (stack, t) = stack_of(&cfg, false);
+    let (stack, t) = stack_with(&cfg, extras, false);
     let cal = calib::calibrate(&stack, &CalibOptions::default()).unwrap();
     let e = errors(&cal, &t);
     report("1024x768 JPEG q75, every degradation", &e);

@@ -41,7 +41,8 @@ pub(super) fn lights(
         .map(|(m, _)| {
             (0..k_n)
                 .map(|k| {
-                    (!opts.drop.contains(&k)).then(|| highlight::locate(stack, k, m.circle, view, &background, noise))
+                    (!opts.drop.contains(&k))
+                        .then(|| highlight::locate_against(stack, k, m.circle, view, Some(&background), noise))
                 })
                 .collect()
         })

@@ -72,7 +72,7 @@ struct Patch {
 }
 
 impl Patch {
-    fn new(stack: &Stack, k: usize, c: Circle, background: &[f32], view: &ViewModel) -> Option<Self> {
+    fn new(stack: &Stack, k: usize, c: Circle, background: Option<&[f32]>, view: &ViewModel) -> Option<Self> {
         let (w, h) = (stack.width, stack.height);
         let reach = 1.1 * c.r + 2.0;
         let x0 = (c.x - reach).floor().max(0.0) as usize;
@@ -98,7 +98,7 @@ impl Patch {
                 let i = y * w + x;
                 let g = grey(stack, k, i);
                 p.raw[j] = g;
-                p.v[j] = g - background[i];
+                p.v[j] = g - background.map_or(0.0, |b| b[i]);
                 // Inside the outline, short of the last ~1.5 rim pixels (blurred with the
                 // background): there n·v ≈ sqrt(2 δ / r) for a depth δ px inside the rim.
                 let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
@@ -229,14 +229,21 @@ fn thick_core(p: &Patch, on: &[bool]) -> Vec<bool> {
     (0..on.len()).map(|j| on[j] && to_eroded[j] <= rho).collect()
 }
 
+/// Locate the highlight of frame `k` on mirror sphere `c` with nothing known about the
+/// static scene (a single frame, e.g. a live preview): the frame is taken as it is.
+pub fn locate(stack: &Stack, k: usize, c: Circle, view: &ViewModel) -> Result<Highlight, Missing> {
+    locate_against(stack, k, c, view, None, 0.0)
+}
+
 /// Locate the highlight of frame `k` on mirror sphere `c`. `background` is the
-/// per-pixel median of the stack and `noise` its noise sigma.
-pub fn locate(
+/// per-pixel median of the stack (what does not move with the light) and `noise` its
+/// noise sigma.
+pub fn locate_against(
     stack: &Stack,
     k: usize,
     c: Circle,
     view: &ViewModel,
-    background: &[f32],
+    background: Option<&[f32]>,
     noise: f32,
 ) -> Result<Highlight, Missing> {
     let p = Patch::new(stack, k, c, background, view).ok_or_else(|| missing("the sphere is outside the frame"))?;

@@ -11,7 +11,7 @@ use serde_json::json;
 use rgbn::camera::sim::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::capture::{self, CaptureOptions};
 use rgbn::dome::sim::SimDome;
-use rgbn::sim::{truth, Degrade, LightRig, Projection, SceneKind, SimConfig, SimWorld};
+use rgbn::sim::{truth, Degrade, LightRig, Projection, SceneKind, SimConfig, SimExtras, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
 
 #[derive(Debug, Clone, Args)]
@@ -93,15 +93,6 @@ impl SceneArgs {
             Some(f) if f.is_finite() && f > 0.0 => Projection::Perspective { focal_px: f },
             Some(_) => bail!("--focal-px must be positive"),
         };
-        if !(0.0..=0.35).contains(&self.off_axis) {
-            bail!("--off-axis must be between 0 and 0.35 of the frame width");
-        }
-        let degrade = match &self.degrade {
-            None => Degrade::default(),
-            Some(d) => Degrade::parse(d).with_context(|| {
-                format!("--degrade {d:?}: use streaks, bloom, room, secondary, jpeg[=Q] or all, comma-separated")
-            })?,
-        };
         Ok(SimConfig {
             scene,
             width: w,
@@ -114,6 +105,21 @@ impl SceneArgs {
             projection,
             mirrors: if self.two_mirrors { 2 } else { 1 },
             signature: self.signature,
+        })
+    }
+
+    /// The calibration-testing options (`--off-axis`, `--degrade`).
+    pub fn extras(&self) -> anyhow::Result<SimExtras> {
+        if !(0.0..=0.35).contains(&self.off_axis) {
+            bail!("--off-axis must be between 0 and 0.35 of the frame width");
+        }
+        let degrade = match &self.degrade {
+            None => Degrade::default(),
+            Some(d) => Degrade::parse(d).with_context(|| {
+                format!("--degrade {d:?}: use streaks, bloom, room, secondary, jpeg[=Q] or all, comma-separated")
+            })?,
+        };
+        Ok(SimExtras {
             off_axis: self.off_axis,
             degrade,
         })
@@ -126,7 +132,17 @@ pub fn capture_sim(
     out: &Path,
     progress: bool,
 ) -> anyhow::Result<(std::sync::Arc<SimWorld>, capture::CaptureReport)> {
-    let world = SimWorld::new(cfg.clone());
+    capture_sim_with(cfg, &SimExtras::default(), out, progress)
+}
+
+/// [`capture_sim`] with calibration-testing options (off-axis spheres, degradations).
+pub fn capture_sim_with(
+    cfg: &SimConfig,
+    extras: &SimExtras,
+    out: &Path,
+    progress: bool,
+) -> anyhow::Result<(std::sync::Arc<SimWorld>, capture::CaptureReport)> {
+    let world = SimWorld::with_extras(cfg.clone(), extras.clone());
     let mut cam = SimCamera::new(world.clone());
     let mut dome = SimDome::new(world.clone());
     let mut extra = serde_json::Map::new();
@@ -185,11 +201,15 @@ pub fn write_diligent(cfg: &SimConfig, out: &Path) -> anyhow::Result<std::sync::
 
 pub fn run(args: &SimArgs, json: bool) -> anyhow::Result<serde_json::Value> {
     let cfg = args.scene.config()?;
+    let extras = args.scene.extras()?;
     if args.diligent {
+        if extras != SimExtras::default() {
+            bail!("--off-axis and --degrade apply to sessions, not to --diligent folders");
+        }
         write_diligent(&cfg, &args.out)?;
         return Ok(json!({"out": args.out, "format": "diligent", "lights": cfg.lights}));
     }
-    let (_, report) = capture_sim(&cfg, &args.out, !json)?;
+    let (_, report) = capture_sim_with(&cfg, &extras, &args.out, !json)?;
     Ok(
         json!({"out": args.out, "format": "session", "frames": report.frames, "truth": args.out.join("truth"), "elapsed_s": report.elapsed_s}),
     )

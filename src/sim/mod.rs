@@ -36,10 +36,16 @@ pub struct SimConfig {
     pub mirrors: usize,
     /// Stamp each frame with its light's signature (see `render::stamp_signature`).
     pub signature: bool,
+}
+
+/// Calibration-testing options kept apart from [`SimConfig`] so that its existing users
+/// are untouched: both off by default.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SimExtras {
     /// Calibration scene only: shift the spheres this fraction of the frame width away
     /// from the optical axis (0 = the usual placement).
     pub off_axis: f64,
-    /// What real photographs do to a mirror sphere (off by default).
+    /// What real photographs do to a mirror sphere.
     pub degrade: Degrade,
 }
 
@@ -57,8 +63,6 @@ impl Default for SimConfig {
             projection: Projection::Orthographic,
             mirrors: 1,
             signature: false,
-            off_axis: 0.0,
-            degrade: Degrade::default(),
         }
     }
 }
@@ -67,6 +71,7 @@ impl Default for SimConfig {
 #[derive(Debug)]
 pub struct SimWorld {
     pub config: SimConfig,
+    pub extras: SimExtras,
     pub scene: Scene,
     pub lights: Vec<SimLight>,
     pub sensor: Sensor,
@@ -76,19 +81,25 @@ pub struct SimWorld {
 
 impl SimWorld {
     pub fn new(config: SimConfig) -> Arc<Self> {
+        Self::with_extras(config, SimExtras::default())
+    }
+
+    /// [`Self::new`] with calibration-testing options.
+    pub fn with_extras(config: SimConfig, extras: SimExtras) -> Arc<Self> {
         let scene = Scene::build_placed(
             config.scene,
             config.width,
             config.height,
             config.projection,
             config.mirrors,
-            config.off_axis,
+            extras.off_axis,
         );
         let center = [config.width as f64 / 2.0, -(config.height as f64) / 2.0, 0.0];
         let lights = lights::make_lights(config.lights, config.rig, config.seed, center, config.width as f64);
         let sensor = Sensor::new(config.bits, config.noise);
         Arc::new(Self {
             config,
+            extras,
             scene,
             lights,
             sensor,
@@ -116,7 +127,7 @@ impl SimWorld {
             &mut img,
             &self.scene,
             l,
-            &self.config.degrade,
+            &self.extras.degrade,
             seed,
             self.sensor.white_level(),
         );
