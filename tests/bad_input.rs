@@ -7,15 +7,7 @@ use std::path::Path;
 use rgbn::stack::{image_io, Image16};
 
 fn expect_failure(args: &[&str], needle: &str, out: &Path) {
-    let o = common::run(args);
-    assert!(!o.status.success(), "{args:?} should fail");
-    let err = String::from_utf8_lossy(&o.stderr);
-    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "one line on stderr, got: {err}");
-    assert!(
-        lines[0].starts_with("error: ") && lines[0].contains(needle),
-        "{needle:?} not in {err}"
-    );
+    common::one_line_error(args, needle);
     assert!(
         !out.join("normals.png").exists() && !out.join("rgbn.exr").exists(),
         "partial outputs left in {}",

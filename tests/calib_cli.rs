@@ -15,18 +15,6 @@ fn sim(dir: &Path, extra: &[&str]) {
     common::run_json(&args);
 }
 
-fn one_line_error(args: &[&str], needle: &str) {
-    let o = common::run(args);
-    assert!(!o.status.success(), "{args:?} should fail");
-    let err = String::from_utf8_lossy(&o.stderr);
-    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-    assert_eq!(lines.len(), 1, "one line on stderr, got: {err}");
-    assert!(
-        lines[0].starts_with("error: ") && lines[0].contains(needle),
-        "{needle:?} not in {err}"
-    );
-}
-
 #[test]
 fn calibrate_writes_every_output_and_a_summary() {
     let d = tempfile::tempdir().unwrap();
@@ -66,7 +54,7 @@ fn a_missing_highlight_names_the_frame_and_fails_unless_allowed() {
     // Light 3 never fired: its frame is the dark frame.
     std::fs::copy(s.join("dark.png"), s.join("004.png")).unwrap();
     let out = d.path().join("cal/lights.lp");
-    one_line_error(
+    common::one_line_error(
         &["calibrate", s.to_str().unwrap(), "--out", out.to_str().unwrap()],
         "frame 004.png (light 3): no highlight",
     );
@@ -105,7 +93,7 @@ fn no_sphere_in_view_is_a_clear_error() {
         };
         rgbn::stack::image_io::save_png16(&inp.join(format!("f{k}.png")), &img).unwrap();
     }
-    one_line_error(
+    common::one_line_error(
         &["calibrate", inp.to_str().unwrap()],
         "found neither a mirror sphere nor a white sphere",
     );
@@ -150,7 +138,7 @@ fn station_file_pins_spheres_and_camera() {
     let mut bad = station.clone();
     bad["dome"]["lights"].as_array_mut().unwrap().pop();
     std::fs::write(&sp, serde_json::to_string(&bad).unwrap()).unwrap();
-    one_line_error(
+    common::one_line_error(
         &[
             "calibrate",
             s.to_str().unwrap(),
@@ -163,7 +151,7 @@ fn station_file_pins_spheres_and_camera() {
     );
     // A station file with a typo names it.
     std::fs::write(&sp, r#"{"spheres": [{"kind": "mirror", "cirle": [1, 2, 3]}]}"#).unwrap();
-    one_line_error(
+    common::one_line_error(
         &["calibrate", s.to_str().unwrap(), "--station", sp.to_str().unwrap()],
         "unknown field `cirle`",
     );
@@ -217,7 +205,7 @@ fn a_white_sphere_without_mirror_must_be_asked_for() {
         }
         rgbn::stack::image_io::save_png16(&p, &img).unwrap();
     }
-    one_line_error(
+    common::one_line_error(
         &["calibrate", s.to_str().unwrap()],
         "found a white sphere but no mirror sphere",
     );

@@ -30,6 +30,20 @@ pub fn run_json(args: &[&str]) -> serde_json::Value {
     serde_json::from_str(lines[0]).expect("stdout is JSON")
 }
 
+/// Run `rgbn args...`, expect it to fail with exactly one `error: ...` line on stderr that
+/// contains `needle`.
+pub fn one_line_error(args: &[&str], needle: &str) {
+    let o = run(args);
+    assert!(!o.status.success(), "{args:?} should fail");
+    let err = String::from_utf8_lossy(&o.stderr);
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one line on stderr, got: {err}");
+    assert!(
+        lines[0].starts_with("error: ") && lines[0].contains(needle),
+        "{needle:?} not in {err}"
+    );
+}
+
 /// `../shared/data/psmImages`, or `None` (with a printed reason) when absent.
 pub fn psm_images() -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/psmImages");

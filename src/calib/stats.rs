@@ -51,27 +51,34 @@ pub fn mean_max(stack: &Stack) -> (Vec<f32>, Vec<f32>) {
 /// each pixel's brightest sixth of the frames (at least one when there are three or more):
 /// a highlight visits a pixel in only a few frames, so it is dropped there.
 pub fn static_max(stack: &Stack) -> (Vec<f32>, Vec<f32>) {
-    let n = stack.pixels();
     let k = stack.len();
     let drop = if k >= 3 { k.div_ceil(6) } else { 0 };
-    (0..n)
-        .into_par_iter()
-        .map_init(
-            || Vec::with_capacity(k),
-            |vals: &mut Vec<f32>, i| {
-                vals.clear();
-                vals.extend((0..k).map(|f| grey(stack, f, i)));
-                vals.sort_by(f32::total_cmp);
-                let keep = &vals[..k - drop];
-                let mean = keep.iter().sum::<f32>() / keep.len().max(1) as f32;
-                (mean, vals.last().copied().unwrap_or(0.0))
-            },
-        )
-        .unzip()
+    per_pixel_sorted(stack, |vals| {
+        let keep = &vals[..k - drop];
+        let mean = keep.iter().sum::<f32>() / keep.len().max(1) as f32;
+        (mean, vals.last().copied().unwrap_or(0.0))
+    })
+    .into_iter()
+    .unzip()
 }
 
 /// Per-pixel median over the stack: the scene without anything that moves with the light.
 pub fn median(stack: &Stack) -> Vec<f32> {
+    let k = stack.len();
+    per_pixel_sorted(stack, |vals| {
+        if k == 0 {
+            0.0
+        } else if k % 2 == 1 {
+            vals[k / 2]
+        } else {
+            0.5 * (vals[k / 2 - 1] + vals[k / 2])
+        }
+    })
+}
+
+/// `reduce` applied to each pixel's grey values over the stack, sorted ascending (order
+/// statistics are what stay put while highlights move); one buffer per thread.
+fn per_pixel_sorted<T: Send>(stack: &Stack, reduce: impl Fn(&[f32]) -> T + Sync) -> Vec<T> {
     let k = stack.len();
     (0..stack.pixels())
         .into_par_iter()
@@ -81,13 +88,7 @@ pub fn median(stack: &Stack) -> Vec<f32> {
                 vals.clear();
                 vals.extend((0..k).map(|f| grey(stack, f, i)));
                 vals.sort_by(f32::total_cmp);
-                if k == 0 {
-                    0.0
-                } else if k % 2 == 1 {
-                    vals[k / 2]
-                } else {
-                    0.5 * (vals[k / 2 - 1] + vals[k / 2])
-                }
+                reduce(vals)
             },
         )
         .collect()
