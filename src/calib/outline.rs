@@ -247,7 +247,7 @@ pub fn circle_from_mask(mask: &Mask, view: &ViewModel) -> Option<Outline> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -262,8 +262,8 @@ mod tests {
         assert!((c.x - 10.0).abs() < 1e-9 && (c.y + 3.0).abs() < 1e-9 && (c.r - 7.0).abs() < 1e-9);
     }
 
-    /// Coverage of a disc by 8x8 supersampling.
-    fn disc(w: usize, h: usize, c: Circle) -> Vec<f32> {
+    /// Coverage of a disc by 8x8 supersampling (shared with the rim tests).
+    pub(crate) fn disc(w: usize, h: usize, c: Circle) -> Vec<f32> {
         let mut cov = vec![0.0f32; w * h];
         for y in 0..h {
             for x in 0..w {

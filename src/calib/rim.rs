@@ -170,24 +170,14 @@ mod tests {
             y: 58.7,
             r: 40.2,
         };
-        let mut img = vec![0.0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut cov = 0.0;
-                for sy in 0..8 {
-                    for sx in 0..8 {
-                        let px = x as f64 + (sx as f64 + 0.5) / 8.0;
-                        let py = y as f64 + (sy as f64 + 0.5) / 8.0;
-                        if (px - truth.x).hypot(py - truth.y) >= truth.r {
-                            cov += 1.0 / 64.0;
-                        }
-                    }
-                }
+        let inside = crate::calib::outline::tests::disc(w, h, truth);
+        let img: Vec<f32> = (0..w * h)
+            .map(|i| {
                 // A dark sphere against a wall that only covers the top half.
-                let wall = if (y as f64) < truth.y { 0.3 } else { 0.0 };
-                img[y * w + x] = wall * cov as f32;
-            }
-        }
+                let wall = if ((i / w) as f64) < truth.y { 0.3 } else { 0.0 };
+                wall * (1.0 - inside[i])
+            })
+            .collect();
         let start = Circle {
             x: 79.0,
             y: 60.0,
