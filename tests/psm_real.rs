@@ -176,3 +176,37 @@ fn cat_solves_with_sensible_normals() {
     }
     assert!(nz / stats.solved as f64 > 0.6);
 }
+
+#[test]
+fn operator_mistakes_on_real_photographs_are_one_line_errors() {
+    let Some(psm) = common::psm_images() else { return };
+    let d = tempfile::tempdir().unwrap();
+    let small = d.path().join("small-mask.png");
+    rgbn::stack::image_io::save_png16(
+        &small,
+        &rgbn::stack::Image16 {
+            width: 100,
+            height: 80,
+            channels: 1,
+            data: vec![65535; 8000],
+        },
+    )
+    .unwrap();
+    let chrome = psm.join("chrome");
+    let out = d.path().join("cal/lights.lp");
+    let (chrome, small, out) = (chrome.to_str().unwrap(), small.to_str().unwrap(), out.to_str().unwrap());
+    common::one_line_error(
+        &["calibrate", chrome, "--mirror", small, "--out", out],
+        "mask is 100x80 but the frames are 512x340",
+    );
+    // A white-sphere folder that holds no white sphere (an object instead).
+    let cat = psm.join("cat");
+    common::one_line_error(
+        &["calibrate", chrome, "--white", cat.to_str().unwrap(), "--out", out],
+        "found no white sphere",
+    );
+    assert!(
+        !d.path().join("cal/lights.lp").exists(),
+        "no lights written after an error"
+    );
+}

@@ -313,6 +313,14 @@ fn resolve_spheres(stack: &Stack, white_src: &Stack, opts: &CalibOptions, view: 
         }
         None => None,
     };
+    if separate_white && white.is_none() {
+        // The operator shot a white sphere on purpose: falling back to equal intensities
+        // would hide a wrong folder or a sphere out of frame.
+        return Err(Error::Calibration(format!(
+            "found no white sphere in the {} frames of the white-sphere folder; pin it with --white X,Y,R or a mask",
+            white_src.len()
+        )));
+    }
     let dome = opts.station.as_ref().and_then(|s| s.dome.as_ref());
     if mirrors.is_empty() && opts.mirror.is_auto() && dome.is_none() {
         let what = if white.is_some() {
