@@ -220,3 +220,38 @@ fn a_white_sphere_without_mirror_must_be_asked_for() {
     ]);
     assert_eq!(v["lights"], 8);
 }
+
+/// Two mirror spheres under a near dome, end to end through the binary: the triangulated
+/// positions and the white sphere's intensities (carried from the white sphere to the
+/// scene centre) feed the near-light solver, which must beat the directional one.
+#[test]
+fn two_mirror_calibration_drives_the_near_light_solver() {
+    let d = tempfile::tempdir().unwrap();
+    let s = d.path().join("s");
+    let sp = s.to_str().unwrap();
+    common::run_json(&["sim", "--rig", "near", "--two-mirrors", "--lights", "24", "--out", sp]);
+    let cal = common::run_json(&["calibrate", sp]);
+    assert_eq!(cal["positions"], 24, "{cal}");
+    let truth = s.join("truth/normals.png");
+    let lights = s.join("lights.json");
+    let solve = |extra: &[&str], out: &str| -> f64 {
+        let out = d.path().join(out);
+        let mut a = vec![
+            "solve",
+            sp,
+            "--lights",
+            lights.to_str().unwrap(),
+            "--truth",
+            truth.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        a.extend_from_slice(extra);
+        common::run_json(&a)["normal_mae_deg"].as_f64().unwrap()
+    };
+    let near = solve(&[], "near");
+    let directional = solve(&["--directional"], "dir");
+    eprintln!("calibrated near lights: {near:.2}° near, {directional:.2}° directional");
+    assert!(near <= 1.0, "near-light solve with calibrated positions: {near}°");
+    assert!(directional > 3.0 * near, "directional {directional}° vs near {near}°");
+}

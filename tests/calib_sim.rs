@@ -332,7 +332,19 @@ fn two_mirrors_triangulate_near_lights_through_a_pinhole_in_mm() {
     // Camera frame to the simulator's world frame: the camera sits above the image centre.
     let cam = [stack.width as f64 / 2.0, -(stack.height as f64) / 2.0, f];
     let center = [cam[0], cam[1], 0.0];
-    let (mean, max) = position_errors(&found, &t, |p| geom::add(p, cam), center);
+    // lights.json `position` is in the solvers' pixel frame, which is the simulator's world
+    // frame here; the physical camera-frame position (mm) is in the diagnostics.
+    for l in &found.lights.lights {
+        let Some(p) = l.position else { continue };
+        let d = &l.diagnostics.as_ref().unwrap()["position"];
+        let phys: [f64; 3] = serde_json::from_value(d["physical"].clone()).unwrap();
+        assert!(d["frame"].as_str().unwrap().contains("mm"));
+        assert!(
+            geom::norm(geom::sub(geom::add(phys, cam), p)) < 0.01 * geom::norm(p),
+            "{p:?} vs {phys:?}"
+        );
+    }
+    let (mean, max) = position_errors(&found, &t, |p| p, center);
     eprintln!(
         "near-light positions, pinhole: mean {:.2}% max {:.2}% of the light distance",
         100.0 * mean,

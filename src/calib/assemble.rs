@@ -111,8 +111,26 @@ pub(super) fn lights(
             }
         }
     }
+    // A near light shines on the white sphere from its own direction and distance: fit
+    // along the direction from the white sphere, then carry the intensity to the scene
+    // centre by inverse squares, where the solvers expect it to hold.
+    let near_white: Vec<Option<(Vec3, f64)>> = match (&spheres.white, &geoms) {
+        (Some((w, _)), Some(g)) => positions
+            .iter()
+            .map(|t| {
+                let p = g.to_solver_px((*t)?.position);
+                let at_white = geom::sub(p, [w.circle.x, -w.circle.y, 0.0]);
+                let reference = crate::ps::near::reference_point(stack.width, stack.height);
+                let at_center = geom::sub(p, reference);
+                let scale = geom::dot(at_white, at_white) / geom::dot(at_center, at_center).max(f64::MIN_POSITIVE);
+                Some((geom::normalize(at_white)?, scale))
+            })
+            .collect(),
+        _ => vec![None; k_n],
+    };
+    let white_dirs: Vec<Option<Vec3>> = (0..k_n).map(|k| near_white[k].map(|n| n.0).or(dirs[k])).collect();
     let wfits = match &spheres.white {
-        Some((w, _)) => white::fit_all(white_src, w.circle, view, &dirs),
+        Some((w, _)) => white::fit_all(white_src, w.circle, view, &white_dirs),
         None => vec![None; k_n],
     };
     if spheres.white.is_none() {
@@ -175,11 +193,21 @@ pub(super) fn lights(
         let intensity = match wf {
             Some(f) => {
                 if let Some(fd) = f.fit_direction {
-                    diag.insert("white_fit_angle_deg".into(), geom::angle_deg(fd, direction).into());
+                    let seen_from_white = white_dirs[k].unwrap_or(direction);
+                    diag.insert(
+                        "white_fit_angle_deg".into(),
+                        geom::angle_deg(fd, seen_from_white).into(),
+                    );
                 }
                 diag.insert("white_fit_residual_rel".into(), f.fit_residual_rel.into());
                 diag.insert("white_pixels".into(), f.pixels.into());
-                f.rgb
+                match near_white[k] {
+                    Some((_, scale)) => {
+                        diag.insert("white_distance_scale".into(), scale.into());
+                        f.rgb.map(|v| v * scale)
+                    }
+                    None => f.rgb,
+                }
             }
             None if spheres.white.is_some() => {
                 let reason = "the white sphere is too dark or clipped under this light".to_string();
@@ -198,6 +226,11 @@ pub(super) fn lights(
             } else {
                 json!({"from": "two mirror rays", "miss": t.miss, "baseline_deg": t.baseline_deg})
             };
+            let mut how = how;
+            if let Some(g) = &geoms {
+                how["physical"] = json!(t.position);
+                how["frame"] = json!(g.describe);
+            }
             diag.insert("position".into(), how);
         }
         out.push(Light {
@@ -205,7 +238,10 @@ pub(super) fn lights(
             file,
             direction,
             intensity,
-            position: positions[k].map(|t| t.position),
+            // The solvers' frame; the physical position is in the diagnostics.
+            position: positions[k]
+                .zip(geoms.as_ref())
+                .map(|(t, g)| g.to_solver_px(t.position)),
             confidence,
             source,
             diagnostics: Some(Value::Object(diag)),
@@ -291,6 +327,23 @@ struct Geoms {
     per_px: f64,
     scene_center: Vec3,
     describe: String,
+    /// The scene centre in the solvers' frame (image frame, pixels, z = 0 on the object
+    /// plane) and image pixels per output unit there: the photometric-stereo solvers
+    /// work in pixels, whatever units the positions are reported in.
+    scene_center_px: Vec3,
+    px_per_unit: f64,
+}
+
+impl Geoms {
+    /// A position in output units, in the solvers' pixel frame. Under a pinhole this is
+    /// the scaled-orthographic approximation about the scene centre, which is what the
+    /// (orthographic) solvers assume of the object.
+    fn to_solver_px(&self, p: Vec3) -> Vec3 {
+        geom::add(
+            self.scene_center_px,
+            geom::scale(geom::sub(p, self.scene_center), self.px_per_unit),
+        )
+    }
 }
 
 fn mirror_geoms(spheres: &Resolved, opts: &CalibOptions, view: &ViewModel) -> Option<Geoms> {
@@ -317,12 +370,14 @@ fn mirror_geoms(spheres: &Resolved, opts: &CalibOptions, view: &ViewModel) -> Op
                 mirrors,
                 per_px,
                 scene_center: geom::scale([0.5 * w, -0.5 * h, 0.0], per_px),
+                scene_center_px: [0.5 * w, -0.5 * h, 0.0],
+                px_per_unit: 1.0 / per_px,
                 describe: format!(
                     "image frame (x = col, y = -row, z towards the camera, z = 0 on the plane of the sphere centres), {units}"
                 ),
             })
         }
-        Some(_) => {
+        Some(focal_px) => {
             // Camera frame in radii of the first mirror, or mm with known diameters.
             let with_mm = spheres.mirrors.iter().enumerate().all(|(s, _)| mm(s).is_some());
             let mirrors: Vec<MirrorGeom> = spheres
@@ -351,6 +406,8 @@ fn mirror_geoms(spheres: &Resolved, opts: &CalibOptions, view: &ViewModel) -> Op
                 mirrors,
                 per_px: 1.0,
                 scene_center: center,
+                scene_center_px: [view.principal.0, -view.principal.1, 0.0],
+                px_per_unit: focal_px / center[2].abs().max(f64::MIN_POSITIVE),
                 describe: format!("camera frame (camera at the origin, x right, y up, z towards the camera), {units}"),
             })
         }
