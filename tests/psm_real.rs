@@ -210,3 +210,58 @@ fn operator_mistakes_on_real_photographs_are_one_line_errors() {
         "no lights written after an error"
     );
 }
+
+/// What a camera writes: the psmImages chrome frames sRGB-encoded as JPEG (q85), at their
+/// size and 3× larger (a 357 px sphere), found and calibrated automatically with no flags.
+/// JPEG decodes as sRGB by default; the directions must agree with the linear PNGs'.
+#[test]
+fn camera_jpegs_of_the_chrome_sphere_calibrate_like_the_linear_pngs() {
+    let Some(psm) = common::psm_images() else { return };
+    let reference = calib::calibrate(&load(&psm, "chrome"), &CalibOptions::default()).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    let encode = |v: u8| -> u8 {
+        let x = f64::from(v) / 255.0;
+        let s = if x <= 0.003_130_8 {
+            12.92 * x
+        } else {
+            1.055 * x.powf(1.0 / 2.4) - 0.055
+        };
+        (s * 255.0).round().clamp(0.0, 255.0) as u8
+    };
+    for scale in [1u32, 3] {
+        let dir = d.path().join(format!("x{scale}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        for k in 0..12 {
+            let img = image::open(psm.join(format!("chrome/chrome.{k}.png")))
+                .unwrap()
+                .into_rgb8();
+            let img = image::imageops::resize(
+                &img,
+                img.width() * scale,
+                img.height() * scale,
+                image::imageops::FilterType::CatmullRom,
+            );
+            let srgb = image::RgbImage::from_fn(img.width(), img.height(), |x, y| {
+                image::Rgb(img.get_pixel(x, y).0.map(encode))
+            });
+            let f = std::fs::File::create(dir.join(format!("chrome.{k}.jpg"))).unwrap();
+            let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::BufWriter::new(f), 85);
+            enc.encode_image(&srgb).unwrap();
+        }
+        let stack = input::load(&dir, &InputOptions::default()).unwrap().stack;
+        let cal = calib::calibrate(&stack, &CalibOptions::default()).unwrap();
+        let c = cal.spheres.mirrors[0].circle;
+        let d: Vec<f64> = cal
+            .lights
+            .lights
+            .iter()
+            .zip(&reference.lights.lights)
+            .map(|(a, b)| geom::angle_deg(a.direction, b.direction))
+            .collect();
+        let mean = d.iter().sum::<f64>() / d.len() as f64;
+        let max = d.iter().copied().fold(0.0, f64::max);
+        eprintln!("sRGB JPEG ×{scale}: sphere {c:?}; directions vs linear PNG: mean {mean:.3}°, max {max:.3}°");
+        assert_eq!(cal.lights.len(), 12);
+        assert!(mean <= 0.3 && max <= 0.6, "{d:?}");
+    }
+}

@@ -451,10 +451,7 @@ mod tests {
         let codes: Vec<u8> = (0..=255).collect();
         let ours = to_linear(&raw(PixelFormat::Grey, 256, 1, &codes), &Decoding::default()).unwrap();
         let gray = image::GrayImage::from_raw(256, 1, codes).unwrap();
-        let loaded = crate::stack::image_io::from_dynamic(
-            image::DynamicImage::ImageLuma8(gray),
-            crate::stack::image_io::LoadOptions { srgb: true },
-        );
+        let loaded = crate::stack::image_io::from_dynamic(image::DynamicImage::ImageLuma8(gray), true);
         assert_eq!(ours.data, loaded.image.data);
     }
 

@@ -19,7 +19,7 @@ use anyhow::{bail, Context as _};
 use clap::Args;
 
 use rgbn::calib::{CalibOptions, Coverage, SphereSpec, StationFile};
-use rgbn::stack::image_io::{self, LoadOptions};
+use rgbn::stack::image_io::{self, Encoding, LoadOptions};
 use rgbn::stack::input::InputOptions;
 
 /// Flags every command that reads an `INPUT` folder shares.
@@ -28,9 +28,12 @@ pub struct InputArgs {
     /// A session directory, an RTI folder (.lp), a DiLiGenT folder, or (for calibrate) a folder of images.
     #[arg(value_name = "INPUT")]
     pub input: PathBuf,
-    /// 8-bit images are sRGB-encoded: linearise them (default: taken as linear).
-    #[arg(long)]
+    /// Every 8-bit image is sRGB-encoded: linearise it (default: JPEG and sRGB-tagged PNG are, untagged PNG and TIFF are linear).
+    #[arg(long, conflicts_with = "linear")]
     pub srgb: bool,
+    /// Every 8-bit image holds linear codes, even JPEG (default: as the files say).
+    #[arg(long)]
+    pub linear: bool,
     /// Light file to use (.lp, lights.json, or x y z rows); overrides any found in INPUT.
     #[arg(long, value_name = "FILE")]
     pub lights: Option<PathBuf>,
@@ -45,7 +48,13 @@ pub struct InputArgs {
 impl InputArgs {
     pub fn options(&self) -> InputOptions {
         InputOptions {
-            load: LoadOptions { srgb: self.srgb },
+            load: LoadOptions {
+                encoding: match (self.srgb, self.linear) {
+                    (true, _) => Encoding::Srgb,
+                    (_, true) => Encoding::Linear,
+                    _ => Encoding::Auto,
+                },
+            },
             lights: self.lights.clone(),
             intensities: self.intensities.clone(),
             mask: self.mask.clone(),
@@ -90,7 +99,7 @@ fn sphere_spec(s: &str, what: &str) -> anyhow::Result<SphereSpec> {
     let p = Path::new(s);
     if p.is_file() {
         // Kept at its grey levels: a soft-edged mask has its edge between pixels.
-        let l = image_io::load(p, LoadOptions::default()).with_context(|| format!("--{what} mask"))?;
+        let l = image_io::load(p, LoadOptions::linear()).with_context(|| format!("--{what} mask"))?;
         let white = f32::from(l.white_level.max(1));
         let img = &l.image;
         let data = (0..img.pixels())

@@ -1,21 +1,45 @@
 //! Reading frames (8/16-bit PNG, JPEG, TIFF; grey or RGB) into linear [`Image16`], and
-//! writing 16-bit PNGs. 8-bit input is taken as linear unless `srgb` is set, in which
-//! case it is decoded to linear 16-bit (8-bit codes cannot hold linear light without
-//! banding in the shadows).
+//! writing 16-bit PNGs. 16-bit input is linear. 8-bit input is decoded as the file says
+//! (see [`Encoding::Auto`]) unless the caller forces sRGB or linear; sRGB codes become
+//! linear 16-bit (8-bit codes cannot hold linear light without banding in the shadows).
 
 use std::io::BufWriter;
 use std::path::Path;
 
-use image::{DynamicImage, ImageReader};
+use image::{DynamicImage, ImageFormat, ImageReader};
 
 use super::Image16;
 use crate::{atomic, Error, Result};
 
+/// How 8-bit samples encode light.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Encoding {
+    /// From the file. JPEG is sRGB: cameras and editors write it so, and taking it as
+    /// linear moves a mirror sphere's highlight centroid by most of a degree. A PNG is
+    /// sRGB when it says so (an `sRGB` or `iCCP` chunk, or `gAMA` near 1/2.2) and linear
+    /// otherwise (scientific sets such as psmImages are untagged linear PNGs). TIFF is
+    /// taken as linear.
+    #[default]
+    Auto,
+    /// Every 8-bit file is sRGB-encoded (`--srgb`).
+    Srgb,
+    /// Every 8-bit file holds linear codes (`--linear`).
+    Linear,
+}
+
 /// How to interpret 8-bit input.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LoadOptions {
-    /// 8-bit images are sRGB-encoded and must be linearised.
-    pub srgb: bool,
+    pub encoding: Encoding,
+}
+
+impl LoadOptions {
+    /// Codes as they are: for masks and other non-radiometric images.
+    pub fn linear() -> Self {
+        Self {
+            encoding: Encoding::Linear,
+        }
+    }
 }
 
 /// A decoded frame and the full scale of its samples.
@@ -40,15 +64,43 @@ pub fn load(path: &Path, opts: LoadOptions) -> Result<Loaded> {
         .map_err(|e| Error::io("cannot open image", path, e))?
         .with_guessed_format()
         .map_err(|e| Error::io("cannot read image", path, e))?;
+    let format = reader.format();
     let img = reader.decode().map_err(|e| Error::Image {
         message: e.to_string(),
         path: path.to_path_buf(),
     })?;
-    Ok(from_dynamic(img, opts))
+    let srgb = match opts.encoding {
+        Encoding::Srgb => true,
+        Encoding::Linear => false,
+        Encoding::Auto => match format {
+            Some(ImageFormat::Jpeg) => true,
+            Some(ImageFormat::Png) => png_is_srgb(path),
+            _ => false,
+        },
+    };
+    Ok(from_dynamic(img, srgb))
 }
 
-/// Convert a decoded image to linear samples.
-pub fn from_dynamic(img: DynamicImage, opts: LoadOptions) -> Loaded {
+/// Whether a PNG's colour chunks say its codes are sRGB (or a 1/2.2 power law). An
+/// unreadable header counts as untagged: decoding the pixels reports the real error.
+fn png_is_srgb(path: &Path) -> bool {
+    let Ok(file) = std::fs::File::open(path) else {
+        return false;
+    };
+    let Ok(reader) = png::Decoder::new(std::io::BufReader::new(file)).read_info() else {
+        return false;
+    };
+    let info = reader.info();
+    if info.srgb.is_some() || info.icc_profile.is_some() {
+        return true;
+    }
+    // gAMA stores the encoding exponent × 100000: 45455 for sRGB-like files, 100000 for linear.
+    info.gama_chunk
+        .is_some_and(|g| (g.into_value() - 1.0 / 2.2).abs() < 0.05)
+}
+
+/// Convert a decoded image to linear samples; `srgb` says its 8-bit codes are sRGB.
+pub fn from_dynamic(img: DynamicImage, srgb: bool) -> Loaded {
     let (width, height) = (img.width() as usize, img.height() as usize);
     let grey = !img.color().has_color();
     let sixteen = u32::from(img.color().bits_per_pixel()) / u32::from(img.color().channel_count()) > 8;
@@ -74,7 +126,7 @@ pub fn from_dynamic(img: DynamicImage, opts: LoadOptions) -> Loaded {
         img.into_rgb8().into_raw()
     };
     let channels = if grey { 1 } else { 3 };
-    if opts.srgb {
+    if srgb {
         let lut: Vec<u16> = (0..256)
             .map(|c| (srgb_to_linear(c as f32 / 255.0) * 65535.0).round() as u16)
             .collect();
@@ -151,7 +203,7 @@ pub fn save_png8(path: &Path, width: usize, height: usize, channels: usize, data
 /// Read a mask image: a pixel is inside when its grey value is at least half of full scale
 /// (soft-edged masks are thresholded at 50%).
 pub fn load_mask(path: &Path) -> Result<super::Mask> {
-    let Loaded { image, white_level } = load(path, LoadOptions::default())?;
+    let Loaded { image, white_level } = load(path, LoadOptions::linear())?;
     let half = u32::from(white_level).div_ceil(2);
     let data = (0..image.pixels())
         .map(|i| {
@@ -256,6 +308,46 @@ mod tests {
             prop_assert_eq!(back.white_level, u16::MAX);
             prop_assert_eq!(back.image, img);
         }
+    }
+
+    /// An 8-bit grey PNG of one code, with or without an sRGB chunk.
+    fn png8(path: &Path, code: u8, srgb_chunk: bool) {
+        let f = std::fs::File::create(path).unwrap();
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(f), 2, 1);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Eight);
+        if srgb_chunk {
+            enc.set_source_srgb(png::SrgbRenderingIntent::Perceptual);
+        }
+        enc.write_header().unwrap().write_image_data(&[code, code]).unwrap();
+    }
+
+    #[test]
+    fn eight_bit_files_decode_as_they_say_unless_forced() {
+        let dir = tempfile::tempdir().unwrap();
+        let (plain, tagged, jpeg) = (
+            dir.path().join("p.png"),
+            dir.path().join("s.png"),
+            dir.path().join("j.jpg"),
+        );
+        png8(&plain, 128, false);
+        png8(&tagged, 128, true);
+        image::GrayImage::from_pixel(8, 8, image::Luma([128]))
+            .save(&jpeg)
+            .unwrap();
+        let code = |p: &Path, encoding| {
+            let l = load(p, LoadOptions { encoding }).unwrap();
+            f64::from(l.image.data[0]) / f64::from(l.white_level)
+        };
+        let linear = 128.0 / 255.0;
+        let decoded = f64::from(srgb_to_linear(128.0 / 255.0));
+        assert!((code(&plain, Encoding::Auto) - linear).abs() < 1e-9);
+        assert!((code(&tagged, Encoding::Auto) - decoded).abs() < 1e-4);
+        // JPEG may move a code by one; the two decodings are 0.29 apart.
+        assert!((code(&jpeg, Encoding::Auto) - decoded).abs() < 0.01);
+        assert!((code(&jpeg, Encoding::Linear) - linear).abs() < 0.01);
+        assert!((code(&plain, Encoding::Srgb) - decoded).abs() < 1e-4);
+        assert!((code(&tagged, Encoding::Linear) - linear).abs() < 1e-9);
     }
 
     #[test]
