@@ -89,10 +89,16 @@ impl LightRows {
     }
 }
 
-/// Match lights to frames (by file name when the counts differ, e.g. after `--drop`).
+/// Match lights to frames: by file name whenever every light names a frame of the stack
+/// (so a reordered or thinned `lights.json` still lands on the right frames); otherwise,
+/// with one light per frame, in order (lights calibrated on another folder taken under
+/// the same dome, e.g. psmImages `chrome/` for `cat/`).
 pub fn light_rows(stack: &Stack, lights: &Lights) -> Result<LightRows> {
     lights.validate()?;
-    let frame: Vec<usize> = if lights.len() == stack.len() {
+    let by_name = |l: &crate::calib::Light| stack.frames.iter().position(|f| f.meta.file == l.file);
+    let frame: Vec<usize> = if let Some(v) = lights.lights.iter().map(by_name).collect::<Option<Vec<_>>>() {
+        v
+    } else if lights.len() == stack.len() {
         (0..stack.len()).collect()
     } else {
         lights
@@ -139,4 +145,56 @@ pub fn light_rows(stack: &Stack, lights: &Lights) -> Result<LightRows> {
         frame,
         position,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calib::LightSource;
+    use crate::stack::{Frame, FrameKind, FrameMeta, Image16};
+
+    fn stack(names: &[&str]) -> Stack {
+        let frames = names
+            .iter()
+            .map(|n| Frame {
+                meta: FrameMeta {
+                    file: n.to_string(),
+                    kind: FrameKind::Light,
+                    light_id: None,
+                    exposure_us: 0,
+                    timestamp_us: 0,
+                },
+                image: Image16::new(2, 2, 3),
+            })
+            .collect();
+        Stack::new(frames, 255).unwrap()
+    }
+
+    fn lights(names: &[&str]) -> Lights {
+        let files: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+        let dirs = [[0.0, 0.0, 1.0], [0.5, 0.0, 1.0], [0.0, 0.5, 1.0], [-0.5, 0.0, 1.0]];
+        Lights::from_directions(&files, &dirs[..names.len()], LightSource::File).unwrap()
+    }
+
+    #[test]
+    fn lights_land_on_their_named_frames_or_in_order() {
+        let s = stack(&["a.png", "b.png", "c.png"]);
+        assert_eq!(
+            light_rows(&s, &lights(&["c.png", "a.png", "b.png"])).unwrap().frame,
+            [2, 0, 1]
+        );
+        assert_eq!(
+            light_rows(&s, &lights(&["x.0", "x.1", "x.2"])).unwrap().frame,
+            [0, 1, 2]
+        );
+        let four = stack(&["a.png", "b.png", "c.png", "d.png"]);
+        assert_eq!(
+            light_rows(&four, &lights(&["d.png", "a.png", "b.png"])).unwrap().frame,
+            [3, 0, 1]
+        );
+        let err = light_rows(&four, &lights(&["x.0", "a.png", "b.png"]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("x.0"), "{err}");
+    }
 }
