@@ -8,6 +8,7 @@
 //! Depth edges from the shadows each light casts are a separate stage ([`edges`]);
 //! [`preview`] keeps a live least-squares normal map during capture.
 
+pub mod block;
 pub mod dome;
 pub mod edge_eval;
 pub mod edges;

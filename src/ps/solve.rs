@@ -1,13 +1,14 @@
 //! One solve pass over the image: rows in parallel (rayon), each row in tiles of
-//! [`TILE_PX`] pixels gathered from the native-depth frames, each pixel solved from its
-//! tile, results written straight into the output image (no per-pixel allocation, no
-//! intermediate per-row vectors).
+//! [`TILE_PX`] pixels gathered from the native-depth frames and solved lane-wise
+//! ([`block`]); one row's results are kept in a per-thread buffer and written into the
+//! output image (no per-pixel allocation).
 
 use rayon::prelude::*;
 
+use super::block::{self, LaneTile, Op, Packed, TileJob, TILE_PX};
 use super::lights::{DirSoa, LightRows};
 use super::pixel::{self, PixelResult, Scratch};
-use super::tile::{NearGeometry, Tile, TILE_PX};
+use super::tile::{NearGeometry, Tile};
 use super::Method;
 use crate::geom::{self, Vec3};
 use crate::rgbn::Rgbn;
@@ -66,8 +67,103 @@ pub struct Pass<'a> {
     pub near: Option<NearGeometry<'a>>,
 }
 
-/// Solve every pixel of the pass into `out` (which must be `Rgbn::empty` of the size).
+/// Solve every pixel of the pass into `out` (which must be `Rgbn::empty` of the size)
+/// with the lane-wise solvers of [`block`] (AVX2 + FMA when the CPU has them).
 pub fn run(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
+    run_lanes(pass, out, false)
+}
+
+/// [`run`], with `portable` forcing the baseline (SSE) kernels.
+pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts {
+    let stack = pass.stack;
+    let (w, k) = (stack.width, pass.rows.len());
+    let clip = (f32::from(stack.white_level) * 0.98) as u16;
+    let pinv: Option<Vec<[f32; 3]>> = match pass.near {
+        None => pseudo_inverse(&pass.rows.dir).map(|p| (0..k).map(|j| [p.x[j], p.y[j], p.z[j]]).collect()),
+        Some(_) => None,
+    };
+    let job = TileJob {
+        stack,
+        rows: pass.rows,
+        pinv: pinv.as_deref(),
+        near: pass.near.as_ref(),
+        clip,
+        keep_dark: pass.mask.is_some(),
+    };
+    let op = match pass.method {
+        Method::Ls => Op::Ls,
+        Method::Robust => Op::Robust,
+    };
+    let excluded = |col: usize, row: usize| {
+        pass.exclude
+            .iter()
+            .any(|c| (col as f64 + 0.5 - c.x).hypot(row as f64 + 0.5 - c.y) < c.r + 3.0)
+    };
+    let mut counts = out
+        .normal
+        .par_chunks_mut(w)
+        .zip(out.albedo.par_chunks_mut(w))
+        .zip(out.mask.par_chunks_mut(w))
+        .zip(out.confidence.par_chunks_mut(w))
+        .zip(out.inliers.par_chunks_mut(w))
+        .enumerate()
+        .map_init(
+            || {
+                (
+                    LaneTile::new(pass.rows, pass.near.is_some()),
+                    Packed::new(k),
+                    vec![PixelResult::masked(); w],
+                    vec![false; w],
+                )
+            },
+            |(tile, pack, res, want), (row, ((((normal, albedo), mask), conf), inl))| {
+                let mut counts = PassCounts::default();
+                for col in 0..w {
+                    want[col] = pass.mask.is_none_or(|m| m.data[row * w + col]) && !excluded(col, row);
+                }
+                res.fill(PixelResult::masked());
+                for c0 in (0..w).step_by(TILE_PX) {
+                    let n = TILE_PX.min(w - c0);
+                    let wt = &want[c0..c0 + n];
+                    if !wt.iter().any(|&v| v) {
+                        continue;
+                    }
+                    block::dispatch(op, portable, &job, tile, row * w + c0, n, wt, c0, pack, res);
+                }
+                if op == Op::Robust {
+                    block::dispatch(Op::Flush, portable, &job, tile, 0, 0, &[], 0, pack, res);
+                }
+                for col in 0..w {
+                    let r = &res[col];
+                    if let (true, Some(nv)) = (want[col], r.normal) {
+                        normal[col] = nv;
+                        albedo[col] = r.albedo;
+                        mask[col] = true;
+                        conf[col] = r.confidence;
+                        inl[col] = r.inliers;
+                        counts.solved += 1;
+                        if r.iterations > 0 {
+                            counts.reweighted += 1;
+                            counts.iterations += usize::from(r.iterations);
+                        }
+                    }
+                }
+                counts
+            },
+        )
+        .reduce(PassCounts::default, PassCounts::add);
+    if pass.method == Method::Robust {
+        // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
+        for _ in 0..2 {
+            counts.repaired += super::repair::repair(pass, out);
+        }
+    }
+    counts
+}
+
+/// The per-pixel reference: the same solve, one pixel at a time with the lights innermost
+/// ([`pixel`]). Kept to check the lane-wise solvers against.
+pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
     let stack = pass.stack;
     let (w, k) = (stack.width, pass.rows.len());
     let clip = (f32::from(stack.white_level) * 0.98) as u16;
