@@ -328,12 +328,41 @@ impl NormalEq {
     }
 }
 
-/// Lane `l`'s 3x3 solve in f64.
-fn solve_lane(a: &[V; 6], b: &[V; 3], l: usize) -> Option<Vec3> {
-    let a = a.map(|v| f64::from(v[l]));
-    let b = b.map(|v| f64::from(v[l]));
-    let m = [[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]];
-    geom::solve3(m, b)
+/// Every lane's 3x3 solve of the packed symmetric normal equations, in f64 and lane-wise
+/// (the arithmetic and the singularity test of [`geom::solve3`]).
+#[inline(always)]
+fn solve_all(a: &[V; 6], b: &[V; 3]) -> [Option<Vec3>; L] {
+    type D = [f64; L];
+    let f = |v: &V| -> D { v.map(f64::from) };
+    let [xx, xy, xz, yy, yz, zz] = a.each_ref().map(f);
+    let [bx, by, bz] = b.each_ref().map(f);
+    let mut out = [None; L];
+    let mut c = [[0.0f64; L]; 6];
+    let mut det = [0.0f64; L];
+    for l in 0..L {
+        // Cofactors of the symmetric matrix.
+        c[0][l] = yy[l] * zz[l] - yz[l] * yz[l];
+        c[1][l] = xz[l] * yz[l] - xy[l] * zz[l];
+        c[2][l] = xy[l] * yz[l] - xz[l] * yy[l];
+        c[3][l] = xx[l] * zz[l] - xz[l] * xz[l];
+        c[4][l] = xz[l] * xy[l] - xx[l] * yz[l];
+        c[5][l] = xx[l] * yy[l] - xy[l] * xy[l];
+        det[l] = xx[l] * c[0][l] + xy[l] * c[1][l] + xz[l] * c[2][l];
+    }
+    for l in 0..L {
+        let scale_ref = xx[l].abs() + yy[l].abs() + zz[l].abs();
+        let d = det[l];
+        if !d.is_finite() || d.abs() <= 1e-12 * scale_ref.powi(3).max(1e-300) {
+            continue;
+        }
+        let id = 1.0 / d;
+        out[l] = Some([
+            (c[0][l] * bx[l] + c[1][l] * by[l] + c[2][l] * bz[l]) * id,
+            (c[1][l] * bx[l] + c[3][l] * by[l] + c[4][l] * bz[l]) * id,
+            (c[2][l] * bx[l] + c[4][l] * by[l] + c[5][l] * bz[l]) * id,
+        ]);
+    }
+    out
 }
 
 fn f32v(b: Vec3) -> [f32; 3] {
@@ -503,9 +532,8 @@ fn ls_tile<const FMA: bool>(
                 }
                 any = an.0;
                 let (a, bv, _) = acc.out();
-                for l in 0..L {
-                    bsol[l] = solve_lane(&a, &bv, l);
-                }
+                let sol = solve_all(&a, &bv);
+                bsol = sol;
             }
         }
         for l in 0..L {
@@ -530,17 +558,22 @@ fn ls_tile<const FMA: bool>(
     }
 }
 
-/// A block of pixels that need reweighting, packed from any tiles of a row.
+/// The pixels of a row that need reweighting (copied out of their tiles), and the eight
+/// IRLS lanes they stream through: a lane that converges is finished and refilled with
+/// the next pixel at once, so no lane idles while its neighbours converge.
 #[derive(Debug, Clone)]
 pub struct Packed {
     k: usize,
-    /// Filled lanes.
-    len: usize,
-    /// Where each lane's result goes (the caller's index).
-    pub slot: [usize; L],
-    b: [Vec3; L],
-    mean: [f32; L],
-    redundant: [bool; L],
+    near: bool,
+    // The pending pixels, `k` values each.
+    q_grey: Vec<f32>,
+    q_base: Vec<f32>,
+    q_rgb: [Vec<f32>; 3],
+    q_dir: [Vec<f32>; 3],
+    /// Per pending pixel: result slot, scaled normal of the base fit, mean grey of the
+    /// base samples, redundant.
+    q_meta: Vec<(usize, Vec3, f32, bool)>,
+    // The lanes.
     grey: Vec<V>,
     rgb: [Vec<V>; 3],
     base: Vec<V>,
@@ -550,60 +583,98 @@ pub struct Packed {
 }
 
 impl Packed {
-    pub fn new(k: usize) -> Self {
+    /// Lanes for `rows`' lights; `near`: per-pixel directions (else the shared ones).
+    pub fn new(rows: &LightRows, near: bool) -> Self {
+        let k = rows.len();
         let p = vec![Z; k];
+        let dir = if near {
+            [p.clone(), p.clone(), p.clone()]
+        } else {
+            [0, 1, 2].map(|a| rows.dir.iter().map(|v| [v[a] as f32; L]).collect())
+        };
         Self {
             k,
-            len: 0,
-            slot: [0; L],
-            b: [[0.0; 3]; L],
-            mean: [0.0; L],
-            redundant: [false; L],
+            near,
+            q_grey: Vec::new(),
+            q_base: Vec::new(),
+            q_rgb: [Vec::new(), Vec::new(), Vec::new()],
+            q_dir: [Vec::new(), Vec::new(), Vec::new()],
+            q_meta: Vec::new(),
             grey: p.clone(),
             rgb: [p.clone(), p.clone(), p.clone()],
             base: p.clone(),
-            dir: [p.clone(), p.clone(), p.clone()],
+            dir,
             w: p.clone(),
             next: p,
         }
     }
 
+    /// Pending pixels.
     pub fn len(&self) -> usize {
-        self.len
+        self.q_meta.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.q_meta.is_empty()
     }
 
-    pub fn is_full(&self) -> bool {
-        self.len == L
-    }
-
-    /// Copy lane `l` of tile block `blk` into the next free lane.
+    /// Queue lane `l` of tile block `blk`.
     fn push(&mut self, t: &LaneTile, blk: usize, l: usize, slot: usize, b: Vec3, mean: f32, nbase: f32) {
-        let q = self.len;
         let k = self.k;
-        let o = blk * k;
-        let d = t.dirs(blk);
-        for j in 0..k {
-            self.grey[j][q] = t.grey[o + j][l];
-            self.base[j][q] = t.base[o + j][l];
+        let r = blk * k..(blk + 1) * k;
+        let copy = |dst: &mut Vec<f32>, src: &[V]| {
+            let at = dst.len();
+            dst.resize(at + k, 0.0);
+            for (d, s) in dst[at..].iter_mut().zip(src) {
+                *d = s[l];
+            }
+        };
+        copy(&mut self.q_grey, &t.grey[r.clone()]);
+        copy(&mut self.q_base, &t.base[r.clone()]);
+        for a in 0..3 {
+            copy(&mut self.q_rgb[a], &t.rgb[a][r.clone()]);
+        }
+        if self.near {
+            let d = t.dirs(blk);
             for a in 0..3 {
-                self.rgb[a][j][q] = t.rgb[a][o + j][l];
-                self.dir[a][j][q] = d[a][j][l];
+                copy(&mut self.q_dir[a], d[a]);
             }
         }
-        self.slot[q] = slot;
-        self.b[q] = b;
-        self.mean[q] = mean;
-        self.redundant[q] = nbase as usize >= MIN_REDUNDANT;
-        self.len += 1;
+        self.q_meta.push((slot, b, mean, nbase as usize >= MIN_REDUNDANT));
+    }
+
+    /// Load pending pixel `q` into lane `l`.
+    fn load(&mut self, q: usize, l: usize) {
+        let k = self.k;
+        let r = q * k..(q + 1) * k;
+        let put = |dst: &mut [V], src: &[f32]| {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                d[l] = s;
+            }
+        };
+        put(&mut self.grey, &self.q_grey[r.clone()]);
+        put(&mut self.base, &self.q_base[r.clone()]);
+        for a in 0..3 {
+            put(&mut self.rgb[a], &self.q_rgb[a][r.clone()]);
+            if self.near {
+                put(&mut self.dir[a], &self.q_dir[a][r.clone()]);
+            }
+        }
+    }
+
+    fn clear(&mut self) {
+        self.q_grey.clear();
+        self.q_base.clear();
+        for a in 0..3 {
+            self.q_rgb[a].clear();
+            self.q_dir[a].clear();
+        }
+        self.q_meta.clear();
     }
 }
 
-/// Robust phase 1 on a gathered tile: clean pixels into `out`, the others pushed to
-/// `pack` (flushed through `irls_block` into `out` whenever it fills).
+/// Robust phase 1 on a gathered tile: clean pixels into `out`, the others queued in
+/// `pack` for [`irls_lanes`].
 #[inline(always)]
 fn robust_tile<const FMA: bool>(
     job: &TileJob<'_>,
@@ -634,13 +705,14 @@ fn robust_tile<const FMA: bool>(
         let floor = {
             let d = t.dirs(blk);
             let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.usable[r.clone()]);
+            let sol = solve_all(&a, &bv);
             let mut floor = [f32::INFINITY; L];
             for l in 0..L {
                 if !live[l] || cnt[l] < 3.0 {
                     live[l] = false;
                     continue;
                 }
-                let Some(b0) = solve_lane(&a, &bv, l) else {
+                let Some(b0) = sol[l] else {
                     live[l] = false;
                     continue;
                 };
@@ -665,13 +737,14 @@ fn robust_tile<const FMA: bool>(
             acc.add::<FMA>(F8(d[0][j]), F8(d[1][j]), F8(d[2][j]), gv, bw);
         }
         let (a, bv, cnt) = acc.out();
+        let sol = solve_all(&a, &bv);
         let d = t.dirs(blk);
         let g = &t.grey[r.clone()];
         let base = &t.base[r.clone()];
         let mut bsol: [Option<Vec3>; L] = [None; L];
         for l in 0..L {
             if live[l] && cnt[l] >= 3.0 {
-                bsol[l] = solve_lane(&a, &bv, l);
+                bsol[l] = sol[l];
             }
         }
         let (nn, rho, ok) = unit(&bsol);
@@ -728,103 +801,159 @@ fn robust_tile<const FMA: bool>(
                 let mean = (f64::from(gsum[l]) / f64::from(f.wsum[l]).max(1e-12)) as f32;
                 let b = bsol[l].unwrap_or([0.0; 3]);
                 pack.push(t, blk, l, slot0 + p, b, mean, cnt[l]);
-                if pack.is_full() {
-                    irls_block::<FMA>(pack, out);
-                }
             }
         }
     }
 }
 
-/// Tukey IRLS on a packed block (the darker-half start, the specular cone, the scale from
-/// the current inliers: see [`super::pixel`]), results into `out[slot]`; empties `p`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Lane {
+    Idle,
+    /// Just loaded: the next weight pass is the darker-half start.
+    Start,
+    Iter,
+    /// Converged: finished by the next residual pass.
+    Done,
+}
+
+/// Tukey IRLS over every queued pixel (the darker-half start, the specular cone, the
+/// scale from the current inliers: see [`super::pixel`]), results into `out[slot]`;
+/// empties the queue. Each round is two passes over the lights: (A) the residual scale
+/// and, for lanes that are done, the finish sums; (B) the new weights and their normal
+/// equations.
 #[inline(always)]
-fn irls_block<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
-    let n = p.len;
-    if n == 0 {
+fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
+    let total = p.len();
+    if total == 0 {
         return;
     }
     let k = p.k;
-    let mut active = [false; L];
-    active[..n].fill(true);
-    let mut b = p.b;
-    let redundant = p.redundant;
-    let mean = p.mean;
-    let spec_cut: [f32; L] = std::array::from_fn(|l| if redundant[l] { TUKEY_SPECULAR } else { TUKEY_C });
-    {
-        // The darker-half start (with redundancy), else every unshadowed sample.
-        let Packed { grey, base, dir, w, .. } = &mut *p;
-        let mv = F8(mean);
-        let d = [&dir[0][..], &dir[1][..], &dir[2][..]];
-        let mut acc = NormalEq::new();
-        for j in 0..k {
-            let gv = F8(grey[j]);
-            let wd = gv.gt_select(mv, ZF, F8(base[j]));
-            w[j] = wd.0;
-            acc.add::<FMA>(F8(d[0][j]), F8(d[1][j]), F8(d[2][j]), gv, wd);
-        }
-        let (a, bv, cnt) = acc.out();
-        for l in 0..L {
-            let mut dark = false;
-            if l < n && redundant[l] && cnt[l] >= 3.0 {
-                if let Some(bt) = solve_lane(&a, &bv, l) {
-                    b[l] = bt;
-                    dark = true;
-                }
-            }
-            if !dark {
-                for j in 0..k {
-                    w[j][l] = base[j][l];
-                }
-            }
-        }
-    }
+    let mut state = [Lane::Idle; L];
+    let mut slot = [0usize; L];
+    let mut b = [[0.0f64; 3]; L];
+    let mut mean = [0.0f32; L];
+    let mut redundant = [false; L];
     let mut iterations = [0u8; L];
-    for _ in 0..MAX_ITERS {
-        if !active.iter().any(|&a| a) {
-            break;
+    let mut next_q = 0usize;
+    let refill = |p: &mut Packed,
+                  l: usize,
+                  next_q: &mut usize,
+                  state: &mut [Lane; L],
+                  slot: &mut [usize; L],
+                  b: &mut [Vec3; L],
+                  mean: &mut [f32; L],
+                  redundant: &mut [bool; L],
+                  iterations: &mut [u8; L]| {
+        if *next_q < total {
+            let q = *next_q;
+            *next_q += 1;
+            p.load(q, l);
+            let (s, bq, m, r) = p.q_meta[q];
+            slot[l] = s;
+            b[l] = bq;
+            mean[l] = m;
+            redundant[l] = r;
+            iterations[l] = 0;
+            state[l] = Lane::Start;
+        } else {
+            state[l] = Lane::Idle;
         }
-        let Packed {
-            grey,
-            base,
-            dir,
-            w,
-            next,
-            ..
-        } = &mut *p;
-        let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
-        let bb = lanes3(&std::array::from_fn(|l| f32v(b[l])));
-        // The scale: rms residual of the current inliers (with redundancy), else of every
-        // unshadowed sample.
-        let bbf = bb.map(F8);
+    };
+    for l in 0..L {
+        refill(
+            p,
+            l,
+            &mut next_q,
+            &mut state,
+            &mut slot,
+            &mut b,
+            &mut mean,
+            &mut redundant,
+            &mut iterations,
+        );
+    }
+    let half = F8::splat(0.5);
+    let (cone, min_sh) = (F8::splat(SPECULAR_CONE_COS), F8::splat(MIN_SHADING));
+    while state.iter().any(|&s| s != Lane::Idle) {
+        // Pass A: scale sums for the iterating lanes, finish sums for the finished ones.
+        let bo: [Option<Vec3>; L] = std::array::from_fn(|l| (state[l] != Lane::Idle).then_some(b[l]));
+        let (nn, rho, ok) = unit(&bo);
+        let nvf = lanes3(&nn).map(F8);
+        let bbf = lanes3(&std::array::from_fn(|l| f32v(b[l]))).map(F8);
         let red = F8(std::array::from_fn(|l| if redundant[l] { 1.0 } else { 0.0 }));
-        let half = F8::splat(0.5);
         let (mut s0, mut s2) = (ZF, ZF);
-        for j in 0..k {
-            let pred = dot3::<FMA>(bbf, F8(xs[j]), F8(ys[j]), F8(zs[j]));
-            let r = F8(grey[j]) - pred;
-            let sel = red.gt_select(ZF, F8(w[j]).gt_select(half, ONE, ZF), F8(base[j]));
-            s0 = s0 + sel;
-            s2 = (sel * r).mad::<FMA>(r, s2);
+        let mut num = [ZF; 3];
+        let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
+        {
+            let Packed {
+                grey,
+                base,
+                dir,
+                w,
+                rgb,
+                ..
+            } = &*p;
+            for j in 0..k {
+                let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
+                let gv = F8(grey[j]);
+                let wj = F8(w[j]);
+                let r = gv - dot3::<FMA>(bbf, x, y, z);
+                let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), F8(base[j]));
+                s0 = s0 + sel;
+                s2 = (sel * r).mad::<FMA>(r, s2);
+                let s = dot3::<FMA>(nvf, x, y, z).max(ZF);
+                let ws = wj * s;
+                num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
+                num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
+                num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
+                den = ws.mad::<FMA>(s, den);
+                wsum = wsum + wj;
+                res2 = (wj * r).mad::<FMA>(r, res2);
+                inl = inl + wj.gt_select(half, ONE, ZF);
+            }
         }
+        let f = Finish {
+            num: num.map(|v| v.0),
+            den: den.0,
+            wsum: wsum.0,
+            res2: res2.0,
+            inliers: inl.0,
+        };
         let (s0, s2) = (s0.0, s2.0);
         let mut nv = [Z; 3];
         let mut mv = [Z; 3];
         let mut inv_c = Z;
         let mut inv_s = Z;
         let mut floor = Z;
-        let mut act = Z;
-        let mut rho = [0.0f64; L];
+        let mut tukey = Z;
         for l in 0..L {
-            if !active[l] {
+            // An iterating lane without a normal stops with what it has.
+            if state[l] == Lane::Iter && !ok[l] {
+                state[l] = Lane::Done;
+            }
+            if state[l] == Lane::Done {
+                out[slot[l]] = if ok[l] {
+                    result(&f, l, nn[l], rho[l], iterations[l].max(1))
+                } else {
+                    PixelResult::masked()
+                };
+                refill(
+                    p,
+                    l,
+                    &mut next_q,
+                    &mut state,
+                    &mut slot,
+                    &mut b,
+                    &mut mean,
+                    &mut redundant,
+                    &mut iterations,
+                );
                 continue;
             }
-            rho[l] = geom::norm(b[l]);
-            let Some(u) = geom::normalize(b[l]) else {
-                active[l] = false;
+            if state[l] != Lane::Iter {
                 continue;
-            };
-            let nf = f32v(u);
+            }
+            let nf = nn[l];
             let rhof = rho[l] as f32;
             let sigma = ((f64::from(s2[l]) / f64::from(s0[l]).max(1e-12)).sqrt() as f32)
                 .max(SCALE_FLOOR * rhof)
@@ -835,80 +964,102 @@ fn irls_block<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
                 nv[a][l] = nf[a];
                 mv[a][l] = m[a];
             }
+            let spec_cut = if redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
             inv_c[l] = 1.0 / (TUKEY_C * sigma);
-            inv_s[l] = 1.0 / (spec_cut[l] * sigma);
+            inv_s[l] = 1.0 / (spec_cut * sigma);
             floor[l] = FLOOR_FRAC * rhof;
-            act[l] = 1.0;
+            tukey[l] = 1.0;
         }
-        if !active.iter().any(|&a| a) {
-            break;
+        if !state.iter().any(|&s| s == Lane::Iter || s == Lane::Start) {
+            continue;
         }
-        // Tukey weights (frozen lanes keep theirs) and their normal equations.
+        let mut start = Z;
+        for l in 0..L {
+            if state[l] == Lane::Start {
+                start[l] = 1.0;
+            }
+        }
+        // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
+        // unchanged otherwise) and their normal equations.
         let (nv, mv) = (nv.map(F8), mv.map(F8));
-        let (inv_c, inv_s, floor, act) = (F8(inv_c), F8(inv_s), F8(floor), F8(act));
-        let (cone, min_sh) = (F8::splat(SPECULAR_CONE_COS), F8::splat(MIN_SHADING));
+        let (inv_c, inv_s, floor, tukey, start) = (F8(inv_c), F8(inv_s), F8(floor), F8(tukey), F8(start));
+        let meanv = F8(mean);
+        let bbf = lanes3(&std::array::from_fn(|l| f32v(b[l]))).map(F8);
         let mut acc = NormalEq::new();
-        for j in 0..k {
-            let (x, y, z) = (F8(xs[j]), F8(ys[j]), F8(zs[j]));
-            let shading = dot3::<FMA>(nv, x, y, z);
-            let cos_m = dot3::<FMA>(mv, x, y, z);
-            let pred = dot3::<FMA>(bbf, x, y, z);
-            let gv = F8(grey[j]);
-            let r = gv - pred;
-            // inv_s only for a positive residual inside the specular cone.
-            let ic = r.gt_select(ZF, cos_m.gt_select(cone, inv_s, inv_c), inv_c);
-            let u = r * ic;
-            let tt = (ONE - u * u).max(ZF);
-            // keep: unshadowed base sample, facing the light, above the floor.
-            let keep = F8(base[j]).gt_select(ZF, shading.ge_select(min_sh, gv.gt_select(floor, ONE, ZF), ZF), ZF);
-            let wn = keep * tt * tt;
-            let wv = act.gt_select(ZF, wn, F8(w[j]));
-            next[j] = wv.0;
-            acc.add::<FMA>(x, y, z, gv, wv);
+        {
+            let Packed {
+                grey,
+                base,
+                dir,
+                w,
+                next,
+                ..
+            } = &mut *p;
+            for j in 0..k {
+                let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
+                let shading = dot3::<FMA>(nv, x, y, z);
+                let cos_m = dot3::<FMA>(mv, x, y, z);
+                let gv = F8(grey[j]);
+                let bw = F8(base[j]);
+                let r = gv - dot3::<FMA>(bbf, x, y, z);
+                // The tighter cut only for a positive residual inside the specular cone.
+                let ic = r.gt_select(ZF, cos_m.gt_select(cone, inv_s, inv_c), inv_c);
+                let u = r * ic;
+                let tt = (ONE - u * u).max(ZF);
+                // Kept: unshadowed base sample, facing the light, above the floor.
+                let keep = bw.gt_select(ZF, shading.ge_select(min_sh, gv.gt_select(floor, ONE, ZF), ZF), ZF);
+                let wt = keep * tt * tt;
+                let dark = gv.gt_select(meanv, ZF, bw);
+                let wv = tukey.gt_select(ZF, wt, start.gt_select(ZF, dark, F8(w[j])));
+                next[j] = wv.0;
+                acc.add::<FMA>(x, y, z, gv, wv);
+            }
         }
         let (a, bv, cnt) = acc.out();
+        let sol = solve_all(&a, &bv);
         for l in 0..L {
-            if !active[l] {
-                continue;
-            }
-            let nb = if cnt[l] < 3.0 { None } else { solve_lane(&a, &bv, l) };
-            match nb {
-                None => {
-                    // Stop with the previous weights.
-                    active[l] = false;
-                    for j in 0..k {
-                        next[j][l] = w[j][l];
+            match state[l] {
+                Lane::Start => {
+                    let mut dark = false;
+                    if redundant[l] && cnt[l] >= 3.0 {
+                        if let Some(bt) = sol[l] {
+                            b[l] = bt;
+                            dark = true;
+                        }
+                    }
+                    if !dark {
+                        for j in 0..k {
+                            p.next[j][l] = p.base[j][l];
+                        }
+                    }
+                    state[l] = Lane::Iter;
+                }
+                Lane::Iter => {
+                    let nb = if cnt[l] < 3.0 { None } else { sol[l] };
+                    match nb {
+                        None => {
+                            // Stop with the previous weights.
+                            state[l] = Lane::Done;
+                            for j in 0..k {
+                                p.next[j][l] = p.w[j][l];
+                            }
+                        }
+                        Some(nb) => {
+                            iterations[l] += 1;
+                            let moved = geom::norm(geom::sub(nb, b[l])) / rho[l].max(1e-9);
+                            b[l] = nb;
+                            if moved < CONVERGED || usize::from(iterations[l]) >= MAX_ITERS {
+                                state[l] = Lane::Done;
+                            }
+                        }
                     }
                 }
-                Some(nb) => {
-                    iterations[l] += 1;
-                    let moved = geom::norm(geom::sub(nb, b[l])) / rho[l].max(1e-9);
-                    b[l] = nb;
-                    if moved < CONVERGED {
-                        active[l] = false;
-                    }
-                }
+                Lane::Idle | Lane::Done => {}
             }
         }
-        std::mem::swap(w, next);
+        std::mem::swap(&mut p.w, &mut p.next);
     }
-    // Finish with the final weights.
-    let bo: [Option<Vec3>; L] = std::array::from_fn(|l| (l < n).then_some(b[l]));
-    let (nn, rho, ok) = unit(&bo);
-    let rhov: V = std::array::from_fn(|l| rho[l] as f32);
-    let d = [&p.dir[0][..], &p.dir[1][..], &p.dir[2][..]];
-    let rgb = [&p.rgb[0][..], &p.rgb[1][..], &p.rgb[2][..]];
-    let f = finish_pass::<FMA>(d, &p.grey, rgb, Some(&p.w), false, lanes3(&nn), rhov);
-    for l in 0..n {
-        let it = iterations[l].max(1);
-        let r = if ok[l] {
-            result(&f, l, nn[l], rho[l], it)
-        } else {
-            PixelResult::masked()
-        };
-        out[p.slot[l]] = r;
-    }
-    p.len = 0;
+    p.clear();
 }
 
 /// What to run on a tile.
@@ -917,7 +1068,7 @@ pub enum Op {
     Ls,
     /// Robust, phase 1 (and phase 2 for every packed block that fills).
     Robust,
-    /// Robust, phase 2 on whatever is left in the pack.
+    /// Robust, phase 2: reweight every queued pixel (once per row).
     Flush,
 }
 
@@ -936,7 +1087,7 @@ fn run_generic<const FMA: bool>(
     match op {
         Op::Ls => ls_tile::<FMA>(job, t, i0, n, want, &mut out[slot0..]),
         Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, pack, out),
-        Op::Flush => irls_block::<FMA>(pack, out),
+        Op::Flush => irls_lanes::<FMA>(pack, out),
     }
 }
 

@@ -67,13 +67,15 @@ pub fn repair(pass: &Pass<'_>, out: &mut Rgbn) -> usize {
     };
     let shared = pass.near.is_none().then(|| pass.rows.soa.view());
     let keep_dark = pass.mask.is_some();
+    let cos_speckle = SPECKLE_DEG.to_radians().cos();
     let flagged: Vec<(usize, Vec3)> = (0..out.pixels())
         .into_par_iter()
         .filter(|&i| out.mask[i])
         .filter_map(|i| {
             let m = consensus(out, i)?;
             let n = out.normal[i].map(f64::from);
-            (geom::angle_deg(n, m) > SPECKLE_DEG).then_some((i, m))
+            // angle > SPECKLE_DEG, as a cosine (both unit): no atan2 per pixel.
+            (geom::dot(n, m) < cos_speckle).then_some((i, m))
         })
         .collect();
     let k = pass.rows.len();

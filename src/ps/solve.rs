@@ -111,7 +111,7 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
             || {
                 (
                     LaneTile::new(pass.rows, pass.near.is_some()),
-                    Packed::new(k),
+                    Packed::new(pass.rows, pass.near.is_some()),
                     vec![PixelResult::masked(); w],
                     vec![false; w],
                 )
