@@ -156,6 +156,11 @@ pub struct LaneTile {
     /// Light directions: `k` entries (broadcast, distant lights) or one plane per block.
     dir: [Vec<V>; 3],
     near: bool,
+    /// Per block, from the gather (distant lights only): the pseudo-inverse projection
+    /// of the grey samples, their maximum and the count of usable samples.
+    proj: [[V; 3]; BLOCKS],
+    gmax: [V; BLOCKS],
+    nusable: [V; BLOCKS],
 }
 
 impl LaneTile {
@@ -178,6 +183,9 @@ impl LaneTile {
             base: plane,
             dir,
             near,
+            proj: [[Z; 3]; BLOCKS],
+            gmax: [Z; BLOCKS],
+            nusable: [Z; BLOCKS],
         }
     }
 
@@ -231,13 +239,27 @@ fn dirs_of(dir: &[Vec<V>; 3], near: bool, k: usize, b: usize) -> [&[V]; 3] {
 
 /// Gather pixels `i0 .. i0 + n` of one row (`n ≤ TILE_PX`): RGB times 1/intensity, grey
 /// (BT.601 of those), usable = no channel at `clip` or above. Lanes past `n` are zero.
+/// With `pinv` (distant lights), the all-lights least-squares projection of the grey
+/// (clamped at 1 when `clamp`) is accumulated on the way, so it costs no extra pass.
 #[inline(always)]
-fn gather<const FMA: bool>(t: &mut LaneTile, stack: &Stack, rows: &LightRows, i0: usize, n: usize, clip: u16) {
+fn gather<const FMA: bool>(
+    t: &mut LaneTile,
+    stack: &Stack,
+    rows: &LightRows,
+    i0: usize,
+    n: usize,
+    clip: u16,
+    pinv: Option<&[[f32; 3]]>,
+    clamp: bool,
+) {
     debug_assert!(n <= TILE_PX);
     t.len = n;
     let k = t.k;
     let nb = n.div_ceil(L);
     let clipf = F8::splat(f32::from(clip));
+    let mut proj = [[ZF; 3]; BLOCKS];
+    let mut gmax = [ZF; BLOCKS];
+    let mut nus = [ZF; BLOCKS];
     for (j, &f) in rows.frame.iter().enumerate() {
         let img = &stack.frames[f].image;
         let inv = rows.inv_rgb[j];
@@ -273,10 +295,25 @@ fn gather<const FMA: bool>(t: &mut LaneTile, stack: &Stack, rows: &LightRows, i0
             t.rgb[0][o] = (x[0] * iv[0]).0;
             t.rgb[1][o] = (x[1] * iv[1]).0;
             t.rgb[2][o] = (x[2] * iv[2]).0;
-            t.grey[o] = dot3::<FMA>(lw, x[0], x[1], x[2]).0;
-            t.usable[o] = m.ge_select(clipf, ZF, ONE).0;
+            let gr = dot3::<FMA>(lw, x[0], x[1], x[2]);
+            let u = m.ge_select(clipf, ZF, ONE);
+            t.grey[o] = gr.0;
+            t.usable[o] = u.0;
+            if let Some(p) = pinv {
+                let gv = if clamp { gr.min(ONE) } else { gr };
+                let pj = p[j].map(F8::splat);
+                let pb = &mut proj[b];
+                pb[0] = pj[0].mad::<FMA>(gv, pb[0]);
+                pb[1] = pj[1].mad::<FMA>(gv, pb[1]);
+                pb[2] = pj[2].mad::<FMA>(gv, pb[2]);
+                gmax[b] = gmax[b].max(gv);
+                nus[b] = nus[b] + u;
+            }
         }
     }
+    t.proj = proj.map(|p| p.map(|v| v.0));
+    t.gmax = gmax.map(|v| v.0);
+    t.nusable = nus.map(|v| v.0);
 }
 
 /// Σ w·l·lᵀ (upper triangle), Σ w·g·l and the count of w > 0, per lane.
@@ -490,7 +527,7 @@ fn ls_tile<const FMA: bool>(
     want: &[bool],
     out: &mut [PixelResult],
 ) {
-    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip);
+    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip, job.pinv, true);
     if let Some(geo) = job.near {
         t.apply_near(geo, job.stack.width, i0);
     }
@@ -506,20 +543,12 @@ fn ls_tile<const FMA: bool>(
         let any: V;
         let mut bsol: [Option<Vec3>; L] = [None; L];
         match job.pinv {
-            Some(p) => {
-                let mut acc = [ZF; 3];
-                let mut an = ZF;
-                for j in 0..k {
-                    let gv = F8(g[j]).min(ONE);
-                    an = an.max(gv);
-                    let pj = p[j].map(F8::splat);
-                    acc[0] = pj[0].mad::<FMA>(gv, acc[0]);
-                    acc[1] = pj[1].mad::<FMA>(gv, acc[1]);
-                    acc[2] = pj[2].mad::<FMA>(gv, acc[2]);
-                }
-                any = an.0;
+            Some(_) => {
+                // Projected during the gather.
+                any = t.gmax[blk];
+                let pr = t.proj[blk];
                 for l in 0..L {
-                    bsol[l] = Some(acc.map(|v| f64::from(v.0[l])));
+                    bsol[l] = Some(pr.map(|v| f64::from(v[l])));
                 }
             }
             None => {
@@ -686,7 +715,7 @@ fn robust_tile<const FMA: bool>(
     pack: &mut Packed,
     out: &mut [PixelResult],
 ) {
-    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip);
+    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip, job.pinv, false);
     if let Some(geo) = job.near {
         t.apply_near(geo, job.stack.width, i0);
     }
@@ -701,11 +730,19 @@ fn robust_tile<const FMA: bool>(
             continue;
         }
         let r = t.range(blk);
-        // Pass 1: the first fit over every usable sample.
+        // Pass 1: the first fit over every usable sample: the projection from the gather
+        // where nothing is clipped (the common case), else the normal equations.
         let floor = {
-            let d = t.dirs(blk);
-            let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.usable[r.clone()]);
-            let sol = solve_all(&a, &bv);
+            let all_usable = job.pinv.is_some() && (0..L).all(|l| !live[l] || t.nusable[blk][l] >= k as f32);
+            let (sol, cnt) = if all_usable {
+                let pr = t.proj[blk];
+                let sol: [Option<Vec3>; L] = std::array::from_fn(|l| Some(pr.map(|v| f64::from(v[l]))));
+                (sol, [k as f32; L])
+            } else {
+                let d = t.dirs(blk);
+                let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.usable[r.clone()]);
+                (solve_all(&a, &bv), cnt)
+            };
             let mut floor = [f32::INFINITY; L];
             for l in 0..L {
                 if !live[l] || cnt[l] < 3.0 {

@@ -57,6 +57,36 @@ fn consensus(r: &Rgbn, i: usize) -> Option<Vec3> {
 
 /// Repair the speckles of a robust solve in place; returns how many pixels changed.
 pub fn repair(pass: &Pass<'_>, out: &mut Rgbn) -> usize {
+    repair_some(pass, out, None).len()
+}
+
+/// The two sweeps of [`repair`]: the second only looks at the neighbourhoods of the
+/// pixels the first changed (elsewhere nothing it depends on has changed, so it would
+/// flag and reject the same pixels again). Returns how many pixels changed.
+pub fn repair_twice(pass: &Pass<'_>, out: &mut Rgbn) -> usize {
+    let first = repair_some(pass, out, None);
+    if first.is_empty() {
+        return 0;
+    }
+    let (w, h) = (out.width, out.height);
+    let mut near = vec![false; w * h];
+    for &i in &first {
+        let (c, r) = ((i % w) as i64, (i / w) as i64);
+        for dr in -1..=1 {
+            for dc in -1..=1 {
+                let (cc, rr) = (c + dc, r + dr);
+                if cc >= 0 && rr >= 0 && (cc as usize) < w && (rr as usize) < h {
+                    near[rr as usize * w + cc as usize] = true;
+                }
+            }
+        }
+    }
+    let cand: Vec<usize> = (0..w * h).filter(|&i| near[i]).collect();
+    first.len() + repair_some(pass, out, Some(&cand)).len()
+}
+
+/// One sweep over `candidates` (every pixel when `None`); returns the changed pixels.
+fn repair_some(pass: &Pass<'_>, out: &mut Rgbn, candidates: Option<&[usize]>) -> Vec<usize> {
     let stack = pass.stack;
     let w = stack.width;
     let clip = (f32::from(stack.white_level) * 0.98) as u16;
@@ -68,16 +98,19 @@ pub fn repair(pass: &Pass<'_>, out: &mut Rgbn) -> usize {
     let shared = pass.near.is_none().then(|| pass.rows.soa.view());
     let keep_dark = pass.mask.is_some();
     let cos_speckle = SPECKLE_DEG.to_radians().cos();
-    let flagged: Vec<(usize, Vec3)> = (0..out.pixels())
-        .into_par_iter()
-        .filter(|&i| out.mask[i])
-        .filter_map(|i| {
-            let m = consensus(out, i)?;
-            let n = out.normal[i].map(f64::from);
-            // angle > SPECKLE_DEG, as a cosine (both unit): no atan2 per pixel.
-            (geom::dot(n, m) < cos_speckle).then_some((i, m))
-        })
-        .collect();
+    let test = |i: usize| {
+        if !out.mask[i] {
+            return None;
+        }
+        let m = consensus(out, i)?;
+        let n = out.normal[i].map(f64::from);
+        // angle > SPECKLE_DEG, as a cosine (both unit): no atan2 per pixel.
+        (geom::dot(n, m) < cos_speckle).then_some((i, m))
+    };
+    let flagged: Vec<(usize, Vec3)> = match candidates {
+        None => (0..out.pixels()).into_par_iter().filter_map(test).collect(),
+        Some(c) => c.par_iter().filter_map(|&i| test(i)).collect(),
+    };
     let k = pass.rows.len();
     let fixes: Vec<(usize, pixel::PixelResult)> = flagged
         .par_iter()
@@ -114,5 +147,5 @@ pub fn repair(pass: &Pass<'_>, out: &mut Rgbn) -> usize {
             out.inliers[*i] = r.inliers;
         }
     }
-    fixes.len()
+    fixes.into_iter().map(|(i, _)| i).collect()
 }

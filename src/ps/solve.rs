@@ -154,9 +154,7 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
         .reduce(PassCounts::default, PassCounts::add);
     if pass.method == Method::Robust {
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
-        for _ in 0..2 {
-            counts.repaired += super::repair::repair(pass, out);
-        }
+        counts.repaired += super::repair::repair_twice(pass, out);
     }
     counts
 }
