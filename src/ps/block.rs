@@ -1192,3 +1192,60 @@ pub fn dispatch(
     }
     run_generic::<false>(op, job, t, i0, n, want, slot0, pack, out);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::solve::{self, Pass};
+    use super::super::{light_rows, synth, Method};
+    use crate::geom;
+    use crate::rgbn::Rgbn;
+
+    /// The lane-wise solvers (AVX2 + FMA where the CPU has them, and the portable ones)
+    /// give the per-pixel reference's answers on a stack with shadows, speculars and
+    /// clipping, row widths that leave partial tiles and blocks included.
+    #[test]
+    fn lanes_match_the_per_pixel_reference() {
+        let (stack, lights) = synth::stack(83, 41, 20, 3).unwrap();
+        let rows = light_rows(&stack, &lights).unwrap();
+        for method in [Method::Ls, Method::Robust] {
+            let pass = Pass {
+                stack: &stack,
+                rows: &rows,
+                mask: None,
+                exclude: &[],
+                method,
+                near: None,
+            };
+            let mut reference = Rgbn::empty(stack.width, stack.height);
+            solve::run_reference(&pass, &mut reference);
+            for portable in [false, true] {
+                let mut lanes = Rgbn::empty(stack.width, stack.height);
+                solve::run_lanes(&pass, &mut lanes, portable);
+                let mut worst = 0.0f64;
+                let mut sum = 0.0;
+                let mut n = 0usize;
+                for i in 0..lanes.pixels() {
+                    assert_eq!(lanes.mask[i], reference.mask[i], "{method:?} mask at {i}");
+                    if lanes.mask[i] {
+                        let e = geom::angle_deg_f32(lanes.normal[i], reference.normal[i]);
+                        worst = worst.max(e);
+                        sum += e;
+                        n += 1;
+                        for c in 0..3 {
+                            let (a, b) = (lanes.albedo[i][c], reference.albedo[i][c]);
+                            assert!((a - b).abs() <= 1e-3 + 1e-2 * b.abs(), "{method:?} albedo {a} vs {b}");
+                        }
+                    }
+                }
+                let mean = sum / n.max(1) as f64;
+                eprintln!("{method:?} portable={portable}: mean {mean:.2e}°, worst {worst:.2e}° over {n}");
+                assert!(n > 1000);
+                // f32 sums in a different order: IRLS may settle a hair apart.
+                assert!(mean < 1e-3, "{method:?} mean {mean}");
+                if method == Method::Ls {
+                    assert!(worst < 1e-2, "ls worst {worst}");
+                }
+            }
+        }
+    }
+}
