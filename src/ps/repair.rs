@@ -27,32 +27,35 @@ pub const PREFER_CONSISTENT: f64 = 1.15;
 /// error of real Lambertian-ish surfaces).
 pub const COST_SCALE: f32 = 0.03;
 
-/// Unit mean of the 8 neighbours of `i` if all are solved and agree.
-fn consensus(r: &Rgbn, i: usize) -> Option<Vec3> {
+/// The unit mean of the 8 neighbours of `i` when all are solved, agree with one another
+/// (mean resultant ≥ [`CONSENSUS`]) and `i` is more than [`SPECKLE_DEG`] from it (as a
+/// cosine, `cos_speckle`): a speckle and the normal to re-solve it from. The scan sums in
+/// f32 and normalises only the pixels it flags.
+fn speckle(r: &Rgbn, i: usize, cos_speckle: f32) -> Option<Vec3> {
     let (w, h) = (r.width, r.height);
     let (col, row) = (i % w, i / w);
-    if col == 0 || row == 0 || col + 1 >= w || row + 1 >= h {
+    if !r.mask[i] || col == 0 || row == 0 || col + 1 >= w || row + 1 >= h {
         return None;
     }
-    let mut acc = [0.0f64; 3];
-    for dr in -1i64..=1 {
-        for dc in -1i64..=1 {
-            if dr == 0 && dc == 0 {
-                continue;
-            }
-            let j = (row as i64 + dr) as usize * w + (col as i64 + dc) as usize;
-            if !r.mask[j] {
-                return None;
-            }
-            for c in 0..3 {
-                acc[c] += f64::from(r.normal[j][c]);
-            }
+    let mut acc = [0.0f32; 3];
+    for j in [i - w - 1, i - w, i - w + 1, i - 1, i + 1, i + w - 1, i + w, i + w + 1] {
+        if !r.mask[j] {
+            return None;
         }
+        let n = r.normal[j];
+        acc[0] += n[0];
+        acc[1] += n[1];
+        acc[2] += n[2];
     }
-    if geom::norm(acc) / 8.0 < CONSENSUS {
+    let len = (acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]).sqrt();
+    if len < 8.0 * CONSENSUS as f32 {
         return None;
     }
-    geom::normalize(acc)
+    let n = r.normal[i];
+    if n[0] * acc[0] + n[1] * acc[1] + n[2] * acc[2] >= cos_speckle * len {
+        return None;
+    }
+    geom::normalize(acc.map(f64::from))
 }
 
 /// Repair the speckles of a robust solve in place; returns how many pixels changed.
@@ -97,16 +100,8 @@ fn repair_some(pass: &Pass<'_>, out: &mut Rgbn, candidates: Option<&[usize]>) ->
     };
     let shared = pass.near.is_none().then(|| pass.rows.soa.view());
     let keep_dark = pass.mask.is_some();
-    let cos_speckle = SPECKLE_DEG.to_radians().cos();
-    let test = |i: usize| {
-        if !out.mask[i] {
-            return None;
-        }
-        let m = consensus(out, i)?;
-        let n = out.normal[i].map(f64::from);
-        // angle > SPECKLE_DEG, as a cosine (both unit): no atan2 per pixel.
-        (geom::dot(n, m) < cos_speckle).then_some((i, m))
-    };
+    let cos_speckle = SPECKLE_DEG.to_radians().cos() as f32;
+    let test = |i: usize| speckle(out, i, cos_speckle).map(|m| (i, m));
     let flagged: Vec<(usize, Vec3)> = match candidates {
         None => (0..out.pixels()).into_par_iter().filter_map(test).collect(),
         Some(c) => c.par_iter().filter_map(|&i| test(i)).collect(),
