@@ -260,6 +260,7 @@ fn gather<const FMA: bool>(
     let mut proj = [[ZF; 3]; BLOCKS];
     let mut gmax = [ZF; BLOCKS];
     let mut nus = [ZF; BLOCKS];
+    let mut x16 = [[0u16; TILE_PX]; 3];
     for (j, &f) in rows.frame.iter().enumerate() {
         let img = &stack.frames[f].image;
         let inv = rows.inv_rgb[j];
@@ -269,7 +270,11 @@ fn gather<const FMA: bool>(
         let src = &img.data[i0 * ch..(i0 + n) * ch];
         // De-interleave into u16 planes first (a plain strided copy), then convert and
         // scale whole lanes: kept apart, the conversion stays vectorised.
-        let mut x16 = [[0u16; TILE_PX]; 3];
+        if n % L != 0 {
+            for c in 0..3 {
+                x16[c][n..nb * L].fill(0);
+            }
+        }
         if ch == 3 {
             for (p, px) in src.chunks_exact(3).enumerate() {
                 x16[0][p] = px[0];
@@ -291,14 +296,19 @@ fn gather<const FMA: bool>(
                 }
             }
             let x = x.map(F8);
-            let m = x[0].max(x[1]).max(x[2]);
             t.rgb[0][o] = (x[0] * iv[0]).0;
             t.rgb[1][o] = (x[1] * iv[1]).0;
             t.rgb[2][o] = (x[2] * iv[2]).0;
             let gr = dot3::<FMA>(lw, x[0], x[1], x[2]);
-            let u = m.ge_select(clipf, ZF, ONE);
             t.grey[o] = gr.0;
-            t.usable[o] = u.0;
+            // ls uses every sample: no usable flags.
+            let u = if clamp {
+                ONE
+            } else {
+                let u = x[0].max(x[1]).max(x[2]).ge_select(clipf, ZF, ONE);
+                t.usable[o] = u.0;
+                u
+            };
             if let Some(p) = pinv {
                 let gv = if clamp { gr.min(ONE) } else { gr };
                 let pj = p[j].map(F8::splat);
