@@ -1,0 +1,1261 @@
+//! The lane-wise solvers: the same arithmetic as [`super::pixel`], run on [`L`] pixels at
+//! once with the pixels in the vector lanes and the lights as the outer loop. Every pass
+//! over the lights is then straight-line vector code (one accumulator register per sum,
+//! no horizontal sums, no per-light branches), and the 3x3 solves are done per lane in
+//! f64 between passes.
+//!
+//! A tile of [`TILE_PX`] pixels is gathered once from the native-depth frames into f32
+//! planes `[light][lane]` per block of [`L`] pixels (grey, RGB, usable), in L1/L2.
+//!
+//! `robust` runs in two phases. Phase 1 (every block of the tile): the first fit over the
+//! usable samples, the shadow floor, the fit over the unshadowed samples and, in one fused
+//! pass, the residual statistics of the "looks like noise" test together with the colour
+//! albedo sums — a clean pixel (about 70%) is finished there. Phase 2: the pixels that
+//! need reweighting are packed into blocks of their own (so that no lane is wasted on a
+//! pixel that is already done) and reweighted lane-wise until every lane has converged.
+//!
+//! The kernels are `#[inline(always)]` and generic over `FMA`, so that [`dispatch`]
+//! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a
+//! run-time CPU check.
+
+use super::kernel::LUMA;
+use super::lights::LightRows;
+use super::pixel::{
+    PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING,
+    SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
+};
+use super::tile::NearGeometry;
+use crate::geom::{self, Vec3};
+use crate::stack::Stack;
+
+/// Pixels per lane block: eight f32 fill one AVX2 register.
+pub const L: usize = 8;
+/// Pixels per tile (a multiple of [`L`]).
+pub const TILE_PX: usize = 64;
+const BLOCKS: usize = TILE_PX / L;
+
+pub type V = [f32; L];
+const Z: V = [0.0; L];
+
+/// Eight f32 lanes. Every operation is a fixed 8-element loop the compiler turns into one
+/// vector instruction (one AVX2 register, or two SSE ones), so the kernels below read
+/// as scalar formulas on whole lanes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct F8(V);
+
+impl F8 {
+    #[inline(always)]
+    fn splat(v: f32) -> Self {
+        Self([v; L])
+    }
+    #[inline(always)]
+    fn zip(self, o: Self, f: impl Fn(f32, f32) -> f32) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = f(self.0[l], o.0[l]);
+        }
+        Self(r)
+    }
+    /// `self * b + c`, fused when `FMA`.
+    #[inline(always)]
+    fn mad<const FMA: bool>(self, b: Self, c: Self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = mad::<FMA>(self.0[l], b.0[l], c.0[l]);
+        }
+        Self(r)
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        self.zip(o, |a, b| if a > b { a } else { b })
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        self.zip(o, |a, b| if a < b { a } else { b })
+    }
+    #[inline(always)]
+    fn abs(self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = self.0[l].abs();
+        }
+        Self(r)
+    }
+    /// Lane-wise `if self > o { a } else { b }`.
+    #[inline(always)]
+    fn gt_select(self, o: Self, a: Self, b: Self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = if self.0[l] > o.0[l] { a.0[l] } else { b.0[l] };
+        }
+        Self(r)
+    }
+    /// Lane-wise `if self >= o { a } else { b }`.
+    #[inline(always)]
+    fn ge_select(self, o: Self, a: Self, b: Self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = if self.0[l] >= o.0[l] { a.0[l] } else { b.0[l] };
+        }
+        Self(r)
+    }
+}
+
+impl std::ops::Add for F8 {
+    type Output = Self;
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        self.zip(o, |a, b| a + b)
+    }
+}
+
+impl std::ops::Sub for F8 {
+    type Output = Self;
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        self.zip(o, |a, b| a - b)
+    }
+}
+
+impl std::ops::Mul for F8 {
+    type Output = Self;
+    #[inline(always)]
+    fn mul(self, o: Self) -> Self {
+        self.zip(o, |a, b| a * b)
+    }
+}
+
+/// `x·a + y·b + z·c` lane-wise.
+#[inline(always)]
+fn dot3<const FMA: bool>(a: [F8; 3], x: F8, y: F8, z: F8) -> F8 {
+    a[2].mad::<FMA>(z, a[1].mad::<FMA>(y, a[0] * x))
+}
+
+const ZF: F8 = F8(Z);
+const ONE: F8 = F8([1.0; L]);
+
+#[inline(always)]
+fn mad<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// A tile: `BLOCKS` blocks of [`L`] pixels, each plane indexed `block * lights + light`.
+#[derive(Debug, Clone)]
+pub struct LaneTile {
+    k: usize,
+    len: usize,
+    grey: Vec<V>,
+    rgb: [Vec<V>; 3],
+    usable: Vec<V>,
+    /// Shadow-free base weights (robust phase 1 output).
+    base: Vec<V>,
+    /// Light directions: `k` entries (broadcast, distant lights) or one plane per block.
+    dir: [Vec<V>; 3],
+    near: bool,
+    /// Per block, from the gather (distant lights only): the pseudo-inverse projection
+    /// of the grey samples, their maximum and the count of usable samples.
+    proj: [[V; 3]; BLOCKS],
+    gmax: [V; BLOCKS],
+    nusable: [V; BLOCKS],
+}
+
+impl LaneTile {
+    /// `rows.soa` gives the shared directions; `near` tiles get per-pixel ones.
+    pub fn new(rows: &LightRows, near: bool) -> Self {
+        let k = rows.len();
+        let plane = vec![Z; k * BLOCKS];
+        let dir = if near {
+            [plane.clone(), plane.clone(), plane.clone()]
+        } else {
+            let d = &rows.dir;
+            [0, 1, 2].map(|a| d.iter().map(|v| [v[a] as f32; L]).collect())
+        };
+        Self {
+            k,
+            len: 0,
+            grey: plane.clone(),
+            rgb: [plane.clone(), plane.clone(), plane.clone()],
+            usable: plane.clone(),
+            base: plane,
+            dir,
+            near,
+            proj: [[Z; 3]; BLOCKS],
+            gmax: [Z; BLOCKS],
+            nusable: [Z; BLOCKS],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    fn dirs(&self, b: usize) -> [&[V]; 3] {
+        dirs_of(&self.dir, self.near, self.k, b)
+    }
+
+    fn range(&self, b: usize) -> std::ops::Range<usize> {
+        b * self.k..(b + 1) * self.k
+    }
+
+    /// Near lights: per-pixel directions from the pixel's surface point and samples scaled
+    /// by r²/r₀² (the same arithmetic as [`super::tile::Tile::apply_near`]).
+    pub fn apply_near(&mut self, geo: &NearGeometry<'_>, width: usize, i0: usize) {
+        let k = self.k;
+        for p in 0..self.len {
+            let (b, l) = (p / L, p % L);
+            let i = i0 + p;
+            let (col, row) = (i % width, i / width);
+            let x: Vec3 = [col as f64 + 0.5, -(row as f64 + 0.5), f64::from(geo.depth[i])];
+            for (j, &pos) in geo.positions.iter().enumerate() {
+                let d = geom::sub(pos, x);
+                let r2 = geom::dot(d, d).max(1e-9);
+                let r0 = geom::sub(pos, geo.reference);
+                let gain = (r2 / geom::dot(r0, r0).max(1e-9)) as f32;
+                let inv_r = 1.0 / r2.sqrt();
+                let o = b * k + j;
+                for a in 0..3 {
+                    self.dir[a][o][l] = (d[a] * inv_r) as f32;
+                    self.rgb[a][o][l] *= gain;
+                }
+                self.grey[o][l] *= gain;
+            }
+        }
+    }
+}
+
+/// Block `b`'s light directions in the planes `dir`.
+fn dirs_of(dir: &[Vec<V>; 3], near: bool, k: usize, b: usize) -> [&[V]; 3] {
+    let r = if near { b * k..(b + 1) * k } else { 0..k };
+    [&dir[0][r.clone()], &dir[1][r.clone()], &dir[2][r]]
+}
+
+/// Gather pixels `i0 .. i0 + n` of one row (`n ≤ TILE_PX`): RGB times 1/intensity, grey
+/// (BT.601 of those), usable = no channel at `clip` or above. Lanes past `n` are zero.
+/// With `pinv` (distant lights), the all-lights least-squares projection of the grey
+/// (clamped at 1 when `clamp`) is accumulated on the way, so it costs no extra pass.
+#[inline(always)]
+fn gather<const FMA: bool>(
+    t: &mut LaneTile,
+    stack: &Stack,
+    rows: &LightRows,
+    i0: usize,
+    n: usize,
+    clip: u16,
+    pinv: Option<&[[f32; 3]]>,
+    clamp: bool,
+) {
+    debug_assert!(n <= TILE_PX);
+    t.len = n;
+    let k = t.k;
+    let nb = n.div_ceil(L);
+    let clipf = F8::splat(f32::from(clip));
+    let mut proj = [[ZF; 3]; BLOCKS];
+    let mut gmax = [ZF; BLOCKS];
+    let mut nus = [ZF; BLOCKS];
+    let mut x16 = [[0u16; TILE_PX]; 3];
+    for (j, &f) in rows.frame.iter().enumerate() {
+        let img = &stack.frames[f].image;
+        let inv = rows.inv_rgb[j];
+        let iv = inv.map(F8::splat);
+        let lw = [0, 1, 2].map(|c| F8::splat(LUMA[c] * inv[c]));
+        let ch = img.channels;
+        let src = &img.data[i0 * ch..(i0 + n) * ch];
+        // De-interleave into u16 planes first (a plain strided copy), then convert and
+        // scale whole lanes: kept apart, the conversion stays vectorised.
+        if n % L != 0 {
+            for c in 0..3 {
+                x16[c][n..nb * L].fill(0);
+            }
+        }
+        if ch == 3 {
+            for (p, px) in src.chunks_exact(3).enumerate() {
+                x16[0][p] = px[0];
+                x16[1][p] = px[1];
+                x16[2][p] = px[2];
+            }
+        } else {
+            x16[0][..n].copy_from_slice(src);
+            x16[1][..n].copy_from_slice(src);
+            x16[2][..n].copy_from_slice(src);
+        }
+        for b in 0..nb {
+            let o = b * k + j;
+            let mut x = [Z; 3];
+            for c in 0..3 {
+                let s16: &[u16; L] = x16[c][b * L..(b + 1) * L].try_into().expect("block");
+                for l in 0..L {
+                    x[c][l] = f32::from(s16[l]);
+                }
+            }
+            let x = x.map(F8);
+            t.rgb[0][o] = (x[0] * iv[0]).0;
+            t.rgb[1][o] = (x[1] * iv[1]).0;
+            t.rgb[2][o] = (x[2] * iv[2]).0;
+            let gr = dot3::<FMA>(lw, x[0], x[1], x[2]);
+            t.grey[o] = gr.0;
+            // ls uses every sample: no usable flags.
+            let u = if clamp {
+                ONE
+            } else {
+                let u = x[0].max(x[1]).max(x[2]).ge_select(clipf, ZF, ONE);
+                t.usable[o] = u.0;
+                u
+            };
+            if let Some(p) = pinv {
+                let gv = if clamp { gr.min(ONE) } else { gr };
+                let pj = p[j].map(F8::splat);
+                let pb = &mut proj[b];
+                pb[0] = pj[0].mad::<FMA>(gv, pb[0]);
+                pb[1] = pj[1].mad::<FMA>(gv, pb[1]);
+                pb[2] = pj[2].mad::<FMA>(gv, pb[2]);
+                gmax[b] = gmax[b].max(gv);
+                nus[b] = nus[b] + u;
+            }
+        }
+    }
+    t.proj = proj.map(|p| p.map(|v| v.0));
+    t.gmax = gmax.map(|v| v.0);
+    t.nusable = nus.map(|v| v.0);
+}
+
+/// Σ w·l·lᵀ (upper triangle), Σ w·g·l and the count of w > 0, per lane.
+#[inline(always)]
+fn normal_eq<const FMA: bool>(d: [&[V]; 3], g: &[V], w: &[V]) -> ([V; 6], [V; 3], V) {
+    let k = g.len();
+    let (xs, ys, zs, w) = (&d[0][..k], &d[1][..k], &d[2][..k], &w[..k]);
+    let mut acc = NormalEq::new();
+    for j in 0..k {
+        acc.add::<FMA>(F8(xs[j]), F8(ys[j]), F8(zs[j]), F8(g[j]), F8(w[j]));
+    }
+    acc.out()
+}
+
+/// Lane-wise accumulators of the weighted normal equations.
+#[derive(Debug, Clone, Copy)]
+struct NormalEq {
+    a: [F8; 6],
+    b: [F8; 3],
+    cnt: F8,
+}
+
+impl NormalEq {
+    #[inline(always)]
+    fn new() -> Self {
+        Self {
+            a: [ZF; 6],
+            b: [ZF; 3],
+            cnt: ZF,
+        }
+    }
+    #[inline(always)]
+    fn add<const FMA: bool>(&mut self, x: F8, y: F8, z: F8, g: F8, w: F8) {
+        let (wx, wy, wz) = (w * x, w * y, w * z);
+        self.a[0] = wx.mad::<FMA>(x, self.a[0]);
+        self.a[1] = wx.mad::<FMA>(y, self.a[1]);
+        self.a[2] = wx.mad::<FMA>(z, self.a[2]);
+        self.a[3] = wy.mad::<FMA>(y, self.a[3]);
+        self.a[4] = wy.mad::<FMA>(z, self.a[4]);
+        self.a[5] = wz.mad::<FMA>(z, self.a[5]);
+        self.b[0] = wx.mad::<FMA>(g, self.b[0]);
+        self.b[1] = wy.mad::<FMA>(g, self.b[1]);
+        self.b[2] = wz.mad::<FMA>(g, self.b[2]);
+        self.cnt = self.cnt + w.gt_select(ZF, ONE, ZF);
+    }
+    #[inline(always)]
+    fn out(self) -> ([V; 6], [V; 3], V) {
+        (self.a.map(|v| v.0), self.b.map(|v| v.0), self.cnt.0)
+    }
+}
+
+/// Every lane's 3x3 solve of the packed symmetric normal equations, in f64 and lane-wise
+/// (the arithmetic and the singularity test of [`geom::solve3`]).
+#[inline(always)]
+fn solve_all(a: &[V; 6], b: &[V; 3]) -> [Option<Vec3>; L] {
+    type D = [f64; L];
+    let f = |v: &V| -> D { v.map(f64::from) };
+    let [xx, xy, xz, yy, yz, zz] = a.each_ref().map(f);
+    let [bx, by, bz] = b.each_ref().map(f);
+    let mut out = [None; L];
+    let mut c = [[0.0f64; L]; 6];
+    let mut det = [0.0f64; L];
+    for l in 0..L {
+        // Cofactors of the symmetric matrix.
+        c[0][l] = yy[l] * zz[l] - yz[l] * yz[l];
+        c[1][l] = xz[l] * yz[l] - xy[l] * zz[l];
+        c[2][l] = xy[l] * yz[l] - xz[l] * yy[l];
+        c[3][l] = xx[l] * zz[l] - xz[l] * xz[l];
+        c[4][l] = xz[l] * xy[l] - xx[l] * yz[l];
+        c[5][l] = xx[l] * yy[l] - xy[l] * xy[l];
+        det[l] = xx[l] * c[0][l] + xy[l] * c[1][l] + xz[l] * c[2][l];
+    }
+    for l in 0..L {
+        let scale_ref = xx[l].abs() + yy[l].abs() + zz[l].abs();
+        let d = det[l];
+        if !d.is_finite() || d.abs() <= 1e-12 * scale_ref.powi(3).max(1e-300) {
+            continue;
+        }
+        let id = 1.0 / d;
+        out[l] = Some([
+            (c[0][l] * bx[l] + c[1][l] * by[l] + c[2][l] * bz[l]) * id,
+            (c[1][l] * bx[l] + c[3][l] * by[l] + c[4][l] * bz[l]) * id,
+            (c[2][l] * bx[l] + c[4][l] * by[l] + c[5][l] * bz[l]) * id,
+        ]);
+    }
+    out
+}
+
+fn f32v(b: Vec3) -> [f32; 3] {
+    [b[0] as f32, b[1] as f32, b[2] as f32]
+}
+
+/// Per-lane finish sums: colour albedo numerators, Σ w·s², Σ w, Σ w·r², inliers.
+#[derive(Debug, Clone, Copy)]
+struct Finish {
+    num: [V; 3],
+    den: V,
+    wsum: V,
+    res2: V,
+    inliers: V,
+}
+
+/// The result for lane `l` from its finish sums (as [`super::pixel`]'s `finish`).
+fn result(f: &Finish, l: usize, n: [f32; 3], rho: f64, iterations: u8) -> PixelResult {
+    let inliers = f.inliers[l] as usize;
+    let den = f64::from(f.den[l]);
+    if inliers < 3 || den <= 1e-12 {
+        return PixelResult::masked();
+    }
+    let rho = rho.max(1e-9);
+    let rel_rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() / rho;
+    let coverage = (inliers as f64 / 6.0).min(1.0);
+    let confidence = ((1.0 - rel_rms / 0.2).clamp(0.0, 1.0) * coverage) as f32;
+    PixelResult {
+        normal: Some(n),
+        albedo: [0, 1, 2].map(|c| (f64::from(f.num[c][l]) / den).max(0.0) as f32),
+        confidence,
+        inliers: inliers.min(u16::MAX as usize) as u16,
+        iterations,
+    }
+}
+
+/// Unit normal and its length per lane (zero normal and `None` where it has none).
+fn unit(b: &[Option<Vec3>; L]) -> ([[f32; 3]; L], [f64; L], [bool; L]) {
+    let mut n = [[0.0f32; 3]; L];
+    let mut rho = [0.0f64; L];
+    let mut ok = [false; L];
+    for l in 0..L {
+        if let Some(bv) = b[l] {
+            if let Some(u) = geom::normalize(bv) {
+                n[l] = f32v(u);
+                rho[l] = geom::norm(bv);
+                ok[l] = true;
+            }
+        }
+    }
+    (n, rho, ok)
+}
+
+fn lanes3(v: &[[f32; 3]; L]) -> [V; 3] {
+    [0, 1, 2].map(|a| std::array::from_fn(|l| v[l][a]))
+}
+
+/// Finish sums for weights `w` (or all ones when `None`) and clamped grey (`ls`).
+#[inline(always)]
+fn finish_pass<const FMA: bool>(
+    d: [&[V]; 3],
+    g: &[V],
+    rgb: [&[V]; 3],
+    w: Option<&[V]>,
+    clamp_one: bool,
+    n: [V; 3],
+    rho: V,
+) -> Finish {
+    let k = g.len();
+    let (xs, ys, zs) = (&d[0][..k], &d[1][..k], &d[2][..k]);
+    let (rr, gg, bb) = (&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]);
+    let n = n.map(F8);
+    let rho = F8(rho);
+    let mut num = [ZF; 3];
+    let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
+    let one_f = F8::splat(1.0);
+    let half = F8::splat(0.5);
+    for j in 0..k {
+        let wj = match w {
+            Some(w) => F8(w[j]),
+            None => ONE,
+        };
+        let gv = if clamp_one { F8(g[j]).min(one_f) } else { F8(g[j]) };
+        let dot = dot3::<FMA>(n, F8(xs[j]), F8(ys[j]), F8(zs[j]));
+        let s = dot.max(ZF);
+        let r = gv - rho * dot;
+        let ws = wj * s;
+        num[0] = ws.mad::<FMA>(F8(rr[j]), num[0]);
+        num[1] = ws.mad::<FMA>(F8(gg[j]), num[1]);
+        num[2] = ws.mad::<FMA>(F8(bb[j]), num[2]);
+        den = ws.mad::<FMA>(s, den);
+        wsum = wsum + wj;
+        res2 = (wj * r).mad::<FMA>(r, res2);
+        inl = inl + wj.gt_select(half, ONE, ZF);
+    }
+    Finish {
+        num: num.map(|v| v.0),
+        den: den.0,
+        wsum: wsum.0,
+        res2: res2.0,
+        inliers: inl.0,
+    }
+}
+
+/// Inputs to a tile solve.
+#[derive(Debug, Clone, Copy)]
+pub struct TileJob<'a> {
+    pub stack: &'a Stack,
+    pub rows: &'a LightRows,
+    /// (LᵀL)⁻¹Lᵀ rows per light (distant lights only).
+    pub pinv: Option<&'a [[f32; 3]]>,
+    pub near: Option<&'a NearGeometry<'a>>,
+    pub clip: u16,
+    pub keep_dark: bool,
+}
+
+/// Gather pixels `i0 .. i0 + n` and solve them by least squares (the DiLiGenT baseline):
+/// `out[p]` for each `p` with `want[p]`.
+#[inline(always)]
+fn ls_tile<const FMA: bool>(
+    job: &TileJob<'_>,
+    t: &mut LaneTile,
+    i0: usize,
+    n: usize,
+    want: &[bool],
+    out: &mut [PixelResult],
+) {
+    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip, job.pinv, true);
+    if let Some(geo) = job.near {
+        t.apply_near(geo, job.stack.width, i0);
+    }
+    let k = t.k;
+    for blk in 0..n.div_ceil(L) {
+        let lanes = (n - blk * L).min(L);
+        if !(0..lanes).any(|l| want[blk * L + l]) {
+            continue;
+        }
+        let r = t.range(blk);
+        let g = &t.grey[r.clone()];
+        let d = t.dirs(blk);
+        let any: V;
+        let mut bsol: [Option<Vec3>; L] = [None; L];
+        match job.pinv {
+            Some(_) => {
+                // Projected during the gather.
+                any = t.gmax[blk];
+                let pr = t.proj[blk];
+                for l in 0..L {
+                    bsol[l] = Some(pr.map(|v| f64::from(v[l])));
+                }
+            }
+            None => {
+                let mut acc = NormalEq::new();
+                let mut an = ZF;
+                for j in 0..k {
+                    let gv = F8(g[j]).min(ONE);
+                    an = an.max(gv);
+                    acc.add::<FMA>(F8(d[0][j]), F8(d[1][j]), F8(d[2][j]), gv, ONE);
+                }
+                any = an.0;
+                let (a, bv, _) = acc.out();
+                let sol = solve_all(&a, &bv);
+                bsol = sol;
+            }
+        }
+        for l in 0..L {
+            if any[l] <= 0.0 {
+                bsol[l] = None;
+            }
+        }
+        let (nn, rho, ok) = unit(&bsol);
+        let rhov: V = std::array::from_fn(|l| rho[l] as f32);
+        let rgb = [&t.rgb[0][r.clone()], &t.rgb[1][r.clone()], &t.rgb[2][r.clone()]];
+        let f = finish_pass::<FMA>(d, g, rgb, None, true, lanes3(&nn), rhov);
+        for l in 0..lanes {
+            let p = blk * L + l;
+            if want[p] {
+                out[p] = if ok[l] {
+                    result(&f, l, nn[l], rho[l], 0)
+                } else {
+                    PixelResult::masked()
+                };
+            }
+        }
+    }
+}
+
+/// The pixels of a row that need reweighting (copied out of their tiles), and the eight
+/// IRLS lanes they stream through: a lane that converges is finished and refilled with
+/// the next pixel at once, so no lane idles while its neighbours converge.
+#[derive(Debug, Clone)]
+pub struct Packed {
+    k: usize,
+    near: bool,
+    // The pending pixels, `k` values each.
+    q_grey: Vec<f32>,
+    q_base: Vec<f32>,
+    q_rgb: [Vec<f32>; 3],
+    q_dir: [Vec<f32>; 3],
+    /// Per pending pixel: result slot, scaled normal of the base fit, mean grey of the
+    /// base samples, redundant.
+    q_meta: Vec<(usize, Vec3, f32, bool)>,
+    // The lanes.
+    grey: Vec<V>,
+    rgb: [Vec<V>; 3],
+    base: Vec<V>,
+    dir: [Vec<V>; 3],
+    w: Vec<V>,
+    next: Vec<V>,
+}
+
+impl Packed {
+    /// Lanes for `rows`' lights; `near`: per-pixel directions (else the shared ones).
+    pub fn new(rows: &LightRows, near: bool) -> Self {
+        let k = rows.len();
+        let p = vec![Z; k];
+        let dir = if near {
+            [p.clone(), p.clone(), p.clone()]
+        } else {
+            [0, 1, 2].map(|a| rows.dir.iter().map(|v| [v[a] as f32; L]).collect())
+        };
+        Self {
+            k,
+            near,
+            q_grey: Vec::new(),
+            q_base: Vec::new(),
+            q_rgb: [Vec::new(), Vec::new(), Vec::new()],
+            q_dir: [Vec::new(), Vec::new(), Vec::new()],
+            q_meta: Vec::new(),
+            grey: p.clone(),
+            rgb: [p.clone(), p.clone(), p.clone()],
+            base: p.clone(),
+            dir,
+            w: p.clone(),
+            next: p,
+        }
+    }
+
+    /// Pending pixels.
+    pub fn len(&self) -> usize {
+        self.q_meta.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.q_meta.is_empty()
+    }
+
+    /// Queue lane `l` of tile block `blk`.
+    fn push(&mut self, t: &LaneTile, blk: usize, l: usize, slot: usize, b: Vec3, mean: f32, nbase: f32) {
+        let k = self.k;
+        let r = blk * k..(blk + 1) * k;
+        let copy = |dst: &mut Vec<f32>, src: &[V]| {
+            let at = dst.len();
+            dst.resize(at + k, 0.0);
+            for (d, s) in dst[at..].iter_mut().zip(src) {
+                *d = s[l];
+            }
+        };
+        copy(&mut self.q_grey, &t.grey[r.clone()]);
+        copy(&mut self.q_base, &t.base[r.clone()]);
+        for a in 0..3 {
+            copy(&mut self.q_rgb[a], &t.rgb[a][r.clone()]);
+        }
+        if self.near {
+            let d = t.dirs(blk);
+            for a in 0..3 {
+                copy(&mut self.q_dir[a], d[a]);
+            }
+        }
+        self.q_meta.push((slot, b, mean, nbase as usize >= MIN_REDUNDANT));
+    }
+
+    /// Load pending pixel `q` into lane `l`.
+    fn load(&mut self, q: usize, l: usize) {
+        let k = self.k;
+        let r = q * k..(q + 1) * k;
+        let put = |dst: &mut [V], src: &[f32]| {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                d[l] = s;
+            }
+        };
+        put(&mut self.grey, &self.q_grey[r.clone()]);
+        put(&mut self.base, &self.q_base[r.clone()]);
+        for a in 0..3 {
+            put(&mut self.rgb[a], &self.q_rgb[a][r.clone()]);
+            if self.near {
+                put(&mut self.dir[a], &self.q_dir[a][r.clone()]);
+            }
+        }
+    }
+
+    fn clear(&mut self) {
+        self.q_grey.clear();
+        self.q_base.clear();
+        for a in 0..3 {
+            self.q_rgb[a].clear();
+            self.q_dir[a].clear();
+        }
+        self.q_meta.clear();
+    }
+}
+
+/// Robust phase 1 on a gathered tile: clean pixels into `out`, the others queued in
+/// `pack` for [`irls_lanes`].
+#[inline(always)]
+fn robust_tile<const FMA: bool>(
+    job: &TileJob<'_>,
+    t: &mut LaneTile,
+    i0: usize,
+    n: usize,
+    want: &[bool],
+    slot0: usize,
+    pack: &mut Packed,
+    out: &mut [PixelResult],
+) {
+    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip, job.pinv, false);
+    if let Some(geo) = job.near {
+        t.apply_near(geo, job.stack.width, i0);
+    }
+    let k = t.k;
+    for blk in 0..n.div_ceil(L) {
+        let lanes = (n - blk * L).min(L);
+        let mut live = [false; L];
+        for l in 0..lanes {
+            live[l] = want[blk * L + l];
+        }
+        if !live.iter().any(|&v| v) {
+            continue;
+        }
+        let r = t.range(blk);
+        // Pass 1: the first fit over every usable sample: the projection from the gather
+        // where nothing is clipped (the common case), else the normal equations.
+        let floor = {
+            let all_usable = job.pinv.is_some() && (0..L).all(|l| !live[l] || t.nusable[blk][l] >= k as f32);
+            let (sol, cnt) = if all_usable {
+                let pr = t.proj[blk];
+                let sol: [Option<Vec3>; L] = std::array::from_fn(|l| Some(pr.map(|v| f64::from(v[l]))));
+                (sol, [k as f32; L])
+            } else {
+                let d = t.dirs(blk);
+                let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.usable[r.clone()]);
+                (solve_all(&a, &bv), cnt)
+            };
+            let mut floor = [f32::INFINITY; L];
+            for l in 0..L {
+                if !live[l] || cnt[l] < 3.0 {
+                    live[l] = false;
+                    continue;
+                }
+                let Some(b0) = sol[l] else {
+                    live[l] = false;
+                    continue;
+                };
+                let rho0 = geom::norm(b0);
+                if !job.keep_dark && rho0 < DARK_ALBEDO {
+                    live[l] = false;
+                    continue;
+                }
+                floor[l] = (FLOOR_FRAC * rho0 as f32).max(1e-5);
+            }
+            floor
+        };
+        // Pass 2: base weights (usable and above the shadow floor) and their fit.
+        let fl = F8(floor);
+        let mut acc = NormalEq::new();
+        let d = dirs_of(&t.dir, t.near, k, blk);
+        let (grey, usable, base) = (&t.grey[r.clone()], &t.usable[r.clone()], &mut t.base[r.clone()]);
+        for j in 0..k {
+            let gv = F8(grey[j]);
+            let bw = gv.gt_select(fl, F8(usable[j]), ZF);
+            base[j] = bw.0;
+            acc.add::<FMA>(F8(d[0][j]), F8(d[1][j]), F8(d[2][j]), gv, bw);
+        }
+        let (a, bv, cnt) = acc.out();
+        let sol = solve_all(&a, &bv);
+        let d = t.dirs(blk);
+        let g = &t.grey[r.clone()];
+        let base = &t.base[r.clone()];
+        let mut bsol: [Option<Vec3>; L] = [None; L];
+        for l in 0..L {
+            if live[l] && cnt[l] >= 3.0 {
+                bsol[l] = sol[l];
+            }
+        }
+        let (nn, rho, ok) = unit(&bsol);
+        let nv = lanes3(&nn);
+        let rhov: V = std::array::from_fn(|l| rho[l] as f32);
+        // Pass 3, fused: residual statistics for the clean test and the finish sums.
+        let rgb = [&t.rgb[0][r.clone()], &t.rgb[1][r.clone()], &t.rgb[2][r.clone()]];
+        let nv = nv.map(F8);
+        let rv = F8(rhov);
+        let mut num = [ZF; 3];
+        let (mut den, mut wsum, mut res2, mut worst_v, mut gs) = (ZF, ZF, ZF, ZF, ZF);
+        for j in 0..k {
+            let wj = F8(base[j]);
+            let gv = F8(g[j]);
+            let dot = dot3::<FMA>(nv, F8(d[0][j]), F8(d[1][j]), F8(d[2][j]));
+            let s = dot.max(ZF);
+            let rr = gv - rv * dot;
+            let ws = wj * s;
+            num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
+            num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
+            num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
+            den = ws.mad::<FMA>(s, den);
+            wsum = wsum + wj;
+            res2 = (wj * rr).mad::<FMA>(rr, res2);
+            worst_v = worst_v.max(rr.abs() * wj);
+            gs = wj.mad::<FMA>(gv, gs);
+        }
+        let mut f = Finish {
+            num: num.map(|v| v.0),
+            den: den.0,
+            wsum: wsum.0,
+            res2: res2.0,
+            inliers: Z,
+        };
+        let worst = worst_v.0;
+        let gsum = gs.0;
+        // Base weights are 0/1, so the inliers are their sum.
+        f.inliers = f.wsum;
+        for l in 0..lanes {
+            let p = blk * L + l;
+            if !want[p] {
+                continue;
+            }
+            if !ok[l] {
+                out[slot0 + p] = PixelResult::masked();
+                continue;
+            }
+            let rhof = rho[l] as f32;
+            let rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() as f32;
+            let sigma = rms.max(SCALE_FLOOR * rhof);
+            if rms <= CLEAN_RMS * rhof && worst[l] <= CLEAN_MAX_SIGMA * sigma {
+                out[slot0 + p] = result(&f, l, nn[l], rho[l], 0);
+            } else {
+                let mean = (f64::from(gsum[l]) / f64::from(f.wsum[l]).max(1e-12)) as f32;
+                let b = bsol[l].unwrap_or([0.0; 3]);
+                pack.push(t, blk, l, slot0 + p, b, mean, cnt[l]);
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Lane {
+    Idle,
+    /// Just loaded: the next weight pass is the darker-half start.
+    Start,
+    Iter,
+    /// Converged: finished by the next residual pass.
+    Done,
+}
+
+/// Tukey IRLS over every queued pixel (the darker-half start, the specular cone, the
+/// scale from the current inliers: see [`super::pixel`]), results into `out[slot]`;
+/// empties the queue. Each round is two passes over the lights: (A) the residual scale
+/// and, for lanes that are done, the finish sums; (B) the new weights and their normal
+/// equations.
+#[inline(always)]
+fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
+    let total = p.len();
+    if total == 0 {
+        return;
+    }
+    let k = p.k;
+    let mut state = [Lane::Idle; L];
+    let mut slot = [0usize; L];
+    let mut b = [[0.0f64; 3]; L];
+    let mut mean = [0.0f32; L];
+    let mut redundant = [false; L];
+    let mut iterations = [0u8; L];
+    let mut next_q = 0usize;
+    let refill = |p: &mut Packed,
+                  l: usize,
+                  next_q: &mut usize,
+                  state: &mut [Lane; L],
+                  slot: &mut [usize; L],
+                  b: &mut [Vec3; L],
+                  mean: &mut [f32; L],
+                  redundant: &mut [bool; L],
+                  iterations: &mut [u8; L]| {
+        if *next_q < total {
+            let q = *next_q;
+            *next_q += 1;
+            p.load(q, l);
+            let (s, bq, m, r) = p.q_meta[q];
+            slot[l] = s;
+            b[l] = bq;
+            mean[l] = m;
+            redundant[l] = r;
+            iterations[l] = 0;
+            state[l] = Lane::Start;
+        } else {
+            state[l] = Lane::Idle;
+        }
+    };
+    for l in 0..L {
+        refill(
+            p,
+            l,
+            &mut next_q,
+            &mut state,
+            &mut slot,
+            &mut b,
+            &mut mean,
+            &mut redundant,
+            &mut iterations,
+        );
+    }
+    let half = F8::splat(0.5);
+    let (cone, min_sh) = (F8::splat(SPECULAR_CONE_COS), F8::splat(MIN_SHADING));
+    while state.iter().any(|&s| s != Lane::Idle) {
+        // Pass A: scale sums for the iterating lanes, finish sums for the finished ones.
+        let bo: [Option<Vec3>; L] = std::array::from_fn(|l| (state[l] != Lane::Idle).then_some(b[l]));
+        let (nn, rho, ok) = unit(&bo);
+        let nvf = lanes3(&nn).map(F8);
+        let bbf = lanes3(&std::array::from_fn(|l| f32v(b[l]))).map(F8);
+        let red = F8(std::array::from_fn(|l| if redundant[l] { 1.0 } else { 0.0 }));
+        let (mut s0, mut s2) = (ZF, ZF);
+        let mut num = [ZF; 3];
+        let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
+        {
+            let Packed {
+                grey,
+                base,
+                dir,
+                w,
+                rgb,
+                ..
+            } = &*p;
+            for j in 0..k {
+                let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
+                let gv = F8(grey[j]);
+                let wj = F8(w[j]);
+                let r = gv - dot3::<FMA>(bbf, x, y, z);
+                let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), F8(base[j]));
+                s0 = s0 + sel;
+                s2 = (sel * r).mad::<FMA>(r, s2);
+                let s = dot3::<FMA>(nvf, x, y, z).max(ZF);
+                let ws = wj * s;
+                num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
+                num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
+                num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
+                den = ws.mad::<FMA>(s, den);
+                wsum = wsum + wj;
+                res2 = (wj * r).mad::<FMA>(r, res2);
+                inl = inl + wj.gt_select(half, ONE, ZF);
+            }
+        }
+        let f = Finish {
+            num: num.map(|v| v.0),
+            den: den.0,
+            wsum: wsum.0,
+            res2: res2.0,
+            inliers: inl.0,
+        };
+        let (s0, s2) = (s0.0, s2.0);
+        let mut nv = [Z; 3];
+        let mut mv = [Z; 3];
+        let mut inv_c = Z;
+        let mut inv_s = Z;
+        let mut floor = Z;
+        let mut tukey = Z;
+        for l in 0..L {
+            // An iterating lane without a normal stops with what it has.
+            if state[l] == Lane::Iter && !ok[l] {
+                state[l] = Lane::Done;
+            }
+            if state[l] == Lane::Done {
+                out[slot[l]] = if ok[l] {
+                    result(&f, l, nn[l], rho[l], iterations[l].max(1))
+                } else {
+                    PixelResult::masked()
+                };
+                refill(
+                    p,
+                    l,
+                    &mut next_q,
+                    &mut state,
+                    &mut slot,
+                    &mut b,
+                    &mut mean,
+                    &mut redundant,
+                    &mut iterations,
+                );
+                continue;
+            }
+            if state[l] != Lane::Iter {
+                continue;
+            }
+            let nf = nn[l];
+            let rhof = rho[l] as f32;
+            let sigma = ((f64::from(s2[l]) / f64::from(s0[l]).max(1e-12)).sqrt() as f32)
+                .max(SCALE_FLOOR * rhof)
+                .max(1e-6);
+            // The mirror direction of the view (0, 0, 1) about n.
+            let m = [2.0 * nf[2] * nf[0], 2.0 * nf[2] * nf[1], 2.0 * nf[2] * nf[2] - 1.0];
+            for a in 0..3 {
+                nv[a][l] = nf[a];
+                mv[a][l] = m[a];
+            }
+            let spec_cut = if redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
+            inv_c[l] = 1.0 / (TUKEY_C * sigma);
+            inv_s[l] = 1.0 / (spec_cut * sigma);
+            floor[l] = FLOOR_FRAC * rhof;
+            tukey[l] = 1.0;
+        }
+        if !state.iter().any(|&s| s == Lane::Iter || s == Lane::Start) {
+            continue;
+        }
+        let mut start = Z;
+        for l in 0..L {
+            if state[l] == Lane::Start {
+                start[l] = 1.0;
+            }
+        }
+        // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
+        // unchanged otherwise) and their normal equations.
+        let (nv, mv) = (nv.map(F8), mv.map(F8));
+        let (inv_c, inv_s, floor, tukey, start) = (F8(inv_c), F8(inv_s), F8(floor), F8(tukey), F8(start));
+        let meanv = F8(mean);
+        let bbf = lanes3(&std::array::from_fn(|l| f32v(b[l]))).map(F8);
+        let mut acc = NormalEq::new();
+        {
+            let Packed {
+                grey,
+                base,
+                dir,
+                w,
+                next,
+                ..
+            } = &mut *p;
+            for j in 0..k {
+                let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
+                let shading = dot3::<FMA>(nv, x, y, z);
+                let cos_m = dot3::<FMA>(mv, x, y, z);
+                let gv = F8(grey[j]);
+                let bw = F8(base[j]);
+                let r = gv - dot3::<FMA>(bbf, x, y, z);
+                // The tighter cut only for a positive residual inside the specular cone.
+                let ic = r.gt_select(ZF, cos_m.gt_select(cone, inv_s, inv_c), inv_c);
+                let u = r * ic;
+                let tt = (ONE - u * u).max(ZF);
+                // Kept: unshadowed base sample, facing the light, above the floor.
+                let keep = bw.gt_select(ZF, shading.ge_select(min_sh, gv.gt_select(floor, ONE, ZF), ZF), ZF);
+                let wt = keep * tt * tt;
+                let dark = gv.gt_select(meanv, ZF, bw);
+                let wv = tukey.gt_select(ZF, wt, start.gt_select(ZF, dark, F8(w[j])));
+                next[j] = wv.0;
+                acc.add::<FMA>(x, y, z, gv, wv);
+            }
+        }
+        let (a, bv, cnt) = acc.out();
+        let sol = solve_all(&a, &bv);
+        for l in 0..L {
+            match state[l] {
+                Lane::Start => {
+                    let mut dark = false;
+                    if redundant[l] && cnt[l] >= 3.0 {
+                        if let Some(bt) = sol[l] {
+                            b[l] = bt;
+                            dark = true;
+                        }
+                    }
+                    if !dark {
+                        for j in 0..k {
+                            p.next[j][l] = p.base[j][l];
+                        }
+                    }
+                    state[l] = Lane::Iter;
+                }
+                Lane::Iter => {
+                    let nb = if cnt[l] < 3.0 { None } else { sol[l] };
+                    match nb {
+                        None => {
+                            // Stop with the previous weights.
+                            state[l] = Lane::Done;
+                            for j in 0..k {
+                                p.next[j][l] = p.w[j][l];
+                            }
+                        }
+                        Some(nb) => {
+                            iterations[l] += 1;
+                            let moved = geom::norm(geom::sub(nb, b[l])) / rho[l].max(1e-9);
+                            b[l] = nb;
+                            if moved < CONVERGED || usize::from(iterations[l]) >= MAX_ITERS {
+                                state[l] = Lane::Done;
+                            }
+                        }
+                    }
+                }
+                Lane::Idle | Lane::Done => {}
+            }
+        }
+        std::mem::swap(&mut p.w, &mut p.next);
+    }
+    p.clear();
+}
+
+/// What to run on a tile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Op {
+    Ls,
+    /// Robust, phase 1 (and phase 2 for every packed block that fills).
+    Robust,
+    /// Robust, phase 2: reweight every queued pixel (once per row).
+    Flush,
+}
+
+#[inline(always)]
+fn run_generic<const FMA: bool>(
+    op: Op,
+    job: &TileJob<'_>,
+    t: &mut LaneTile,
+    i0: usize,
+    n: usize,
+    want: &[bool],
+    slot0: usize,
+    pack: &mut Packed,
+    out: &mut [PixelResult],
+) {
+    match op {
+        Op::Ls => ls_tile::<FMA>(job, t, i0, n, want, &mut out[slot0..]),
+        Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, pack, out),
+        Op::Flush => irls_lanes::<FMA>(pack, out),
+    }
+}
+
+/// The generic kernels compiled for AVX2 + FMA.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(unsafe_code)]
+unsafe fn run_avx2(
+    op: Op,
+    job: &TileJob<'_>,
+    t: &mut LaneTile,
+    i0: usize,
+    n: usize,
+    want: &[bool],
+    slot0: usize,
+    pack: &mut Packed,
+    out: &mut [PixelResult],
+) {
+    run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
+}
+
+/// Whether the AVX2 + FMA kernels run on this CPU (`RGBN_PORTABLE=1` forces the portable
+/// ones, for comparison).
+pub fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVX2.get_or_init(|| {
+            std::env::var_os("RGBN_PORTABLE").is_none()
+                && std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Run `op` on pixels `i0 .. i0 + n` of the tile (`want[p]`: solve pixel `p`); results
+/// land in `out[slot0 + p]` (packed pixels: in `out[slot]` when their block is solved).
+/// `portable` forces the baseline kernels.
+#[allow(unsafe_code)]
+pub fn dispatch(
+    op: Op,
+    portable: bool,
+    job: &TileJob<'_>,
+    t: &mut LaneTile,
+    i0: usize,
+    n: usize,
+    want: &[bool],
+    slot0: usize,
+    pack: &mut Packed,
+    out: &mut [PixelResult],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if !portable && avx2_available() {
+        // SAFETY: `run_avx2` only needs the CPU to support AVX2 and FMA, which
+        // `avx2_available` has just checked at run time (is_x86_feature_detected).
+        unsafe { run_avx2(op, job, t, i0, n, want, slot0, pack, out) };
+        return;
+    }
+    run_generic::<false>(op, job, t, i0, n, want, slot0, pack, out);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::solve::{self, Pass};
+    use super::super::{light_rows, synth, Method};
+    use crate::geom;
+    use crate::rgbn::Rgbn;
+
+    /// The lane-wise solvers (AVX2 + FMA where the CPU has them, and the portable ones)
+    /// give the per-pixel reference's answers on a stack with shadows, speculars and
+    /// clipping, row widths that leave partial tiles and blocks included.
+    #[test]
+    fn lanes_match_the_per_pixel_reference() {
+        let (stack, lights) = synth::stack(83, 41, 20, 3).unwrap();
+        let rows = light_rows(&stack, &lights).unwrap();
+        for method in [Method::Ls, Method::Robust] {
+            let pass = Pass {
+                stack: &stack,
+                rows: &rows,
+                mask: None,
+                exclude: &[],
+                method,
+                near: None,
+            };
+            let mut reference = Rgbn::empty(stack.width, stack.height);
+            solve::run_reference(&pass, &mut reference);
+            for portable in [false, true] {
+                let mut lanes = Rgbn::empty(stack.width, stack.height);
+                solve::run_lanes(&pass, &mut lanes, portable);
+                let mut worst = 0.0f64;
+                let mut sum = 0.0;
+                let mut n = 0usize;
+                for i in 0..lanes.pixels() {
+                    assert_eq!(lanes.mask[i], reference.mask[i], "{method:?} mask at {i}");
+                    if lanes.mask[i] {
+                        let e = geom::angle_deg_f32(lanes.normal[i], reference.normal[i]);
+                        worst = worst.max(e);
+                        sum += e;
+                        n += 1;
+                        for c in 0..3 {
+                            let (a, b) = (lanes.albedo[i][c], reference.albedo[i][c]);
+                            assert!((a - b).abs() <= 1e-3 + 1e-2 * b.abs(), "{method:?} albedo {a} vs {b}");
+                        }
+                    }
+                }
+                let mean = sum / n.max(1) as f64;
+                eprintln!("{method:?} portable={portable}: mean {mean:.2e}°, worst {worst:.2e}° over {n}");
+                assert!(n > 1000);
+                // f32 sums in a different order: IRLS may settle a hair apart.
+                assert!(mean < 1e-3, "{method:?} mean {mean}");
+                if method == Method::Ls {
+                    assert!(worst < 1e-2, "ls worst {worst}");
+                }
+            }
+        }
+    }
+}
