@@ -7,26 +7,13 @@ use rgbn::calib::Lights;
 use rgbn::geom;
 use rgbn::ps::{self, edge_eval, edges, Method, NearMode, SolveOptions};
 use rgbn::rgbn::Rgbn;
-use rgbn::sim::{eval, truth, LightRig, SimConfig, SimWorld};
-use rgbn::stack::{session, Frame, FrameKind, FrameMeta, Stack};
+use rgbn::sim::{eval, frames, truth, LightRig, SimConfig, SimWorld};
+use rgbn::stack::Stack;
 
 /// Render every light of `cfg`, dark-subtracted, with the true lights.
 fn render(cfg: SimConfig) -> (Stack, Lights, Rgbn) {
     let world = SimWorld::new(cfg);
-    let frames = (0..world.lights.len())
-        .map(|k| Frame {
-            meta: FrameMeta {
-                file: session::light_file_name(k),
-                kind: FrameKind::Light,
-                light_id: Some(k),
-                exposure_us: 0,
-                timestamp_us: 0,
-            },
-            image: world.render(Some(k), 1.0),
-        })
-        .collect();
-    let mut stack = Stack::new(frames, world.sensor.white_level()).unwrap();
-    stack.subtract_dark(world.render(None, 1.0)).unwrap();
+    let stack = frames::render_stack(&world, true).unwrap();
     (stack, truth::lights(&world), truth::rgbn(&world))
 }
 
