@@ -82,12 +82,53 @@ impl Canvas {
     }
 
     pub fn to_picture(&self) -> Picture {
-        let mut img = Picture::new(self.width as u32, self.height as u32);
-        for (px, c) in img.pixels_mut().zip(&self.rgb) {
-            px.0 = c.map(srgb_u8);
-        }
-        img
+        let mut raw = vec![0u8; self.rgb.len() * 3];
+        raw.par_chunks_mut(3 * 4096)
+            .zip(self.rgb.par_chunks(4096))
+            .for_each(|(out, px)| {
+                for (o, c) in out.chunks_exact_mut(3).zip(px) {
+                    for k in 0..3 {
+                        o[k] = srgb_u8_fast(c[k]);
+                    }
+                }
+            });
+        Picture::from_raw(self.width as u32, self.height as u32, raw)
+            .unwrap_or_else(|| Picture::new(self.width as u32, self.height as u32))
     }
+}
+
+/// The smallest linear value that [`srgb_u8`] maps to each code 1..=255, found by
+/// bisection on the f32 bit patterns (monotone for non-negative floats), so that a binary
+/// search gives exactly `srgb_u8` without a `powf` per channel.
+fn srgb_thresholds() -> &'static [f32; 255] {
+    static T: std::sync::OnceLock<[f32; 255]> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        let mut t = [0.0f32; 255];
+        for (k, slot) in t.iter_mut().enumerate() {
+            let code = (k + 1) as u8;
+            let (mut lo, mut hi) = (0u32, 1.0f32.to_bits());
+            // Invariant: srgb_u8(lo) < code <= srgb_u8(hi).
+            while hi - lo > 1 {
+                let mid = lo + (hi - lo) / 2;
+                if srgb_u8(f32::from_bits(mid)) >= code {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
+            *slot = f32::from_bits(hi);
+        }
+        t
+    })
+}
+
+/// [`srgb_u8`] by table: the same code for every input.
+#[inline]
+pub fn srgb_u8_fast(linear: f32) -> u8 {
+    if !linear.is_finite() || linear <= 0.0 {
+        return srgb_u8(linear);
+    }
+    srgb_thresholds().partition_point(|&t| t <= linear) as u8
 }
 
 impl Layer {
@@ -191,5 +232,16 @@ mod tests {
         c.rgb[1][0] = f32::NAN;
         c.sanitise();
         assert!(c.is_finite());
+    }
+
+    #[test]
+    fn srgb_table_matches_the_formula() {
+        for i in 0..=200_000u32 {
+            let v = i as f32 / 200_000.0;
+            assert_eq!(srgb_u8_fast(v), srgb_u8(v), "{v}");
+        }
+        for v in [f32::NAN, f32::INFINITY, -1.0, 0.0, 1.0, 2.0, 1e-30] {
+            assert_eq!(srgb_u8_fast(v), srgb_u8(v), "{v}");
+        }
     }
 }

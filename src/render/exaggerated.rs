@@ -121,41 +121,52 @@ pub fn exaggerated_terms(ctx: &Ctx<'_>, p: &ExaggeratedParams) -> Vec<(f32, f32,
     let b = sigmas.len() - 1;
     let l = ctx.light;
     let detail_total: f32 = k[..b].iter().sum();
-    (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            if !rgbn.mask[i] {
-                return (1.0, 0.0, 0.0);
+    let taps = ss.column_taps();
+    let mut out = vec![(1.0f32, 0.0f32, 0.0f32); w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each_init(
+        || (ss.row_scratch(), vec![vec![[0.0f32; 3]; w]; b + 1]),
+        |(scratch, rows), (y, orow)| {
+            let mrow = &rgbn.mask[y * w..(y + 1) * w];
+            if !mrow.iter().any(|&m| m) {
+                return;
             }
-            let (x, y) = (i % w, i / w);
-            let mut shade = 0.0;
-            let mut detail = 0.0;
-            let mut n_i = ss.normal_at(0, x, y);
-            for lvl in 0..b {
-                let n_next = ss.normal_at(lvl + 1, x, y);
-                let c = match tangent_light(l, n_next) {
-                    Some(lt) => (p.contrast * dot3(n_i, lt)).clamp(-1.0, 1.0),
-                    None => 0.0,
+            for (lvl, r) in rows.iter_mut().enumerate() {
+                ss.row_normals(lvl, y, &taps, scratch, r);
+            }
+            for x in 0..w {
+                if !mrow[x] {
+                    continue;
+                }
+                let mut shade = 0.0;
+                let mut detail = 0.0;
+                let mut n_i = rows[0][x];
+                for lvl in 0..b {
+                    let n_next = rows[lvl + 1][x];
+                    let c = match tangent_light(l, n_next) {
+                        Some(lt) => (p.contrast * dot3(n_i, lt)).clamp(-1.0, 1.0),
+                        None => 0.0,
+                    };
+                    shade += k[lvl] * c;
+                    detail += k[lvl] * c;
+                    n_i = n_next;
+                }
+                let cb = dot3(n_i, l).clamp(-1.0, 1.0);
+                shade += k[b] * cb;
+                let s = 0.5 + 0.5 * shade;
+                let d = if detail_total > 0.0 {
+                    0.5 + 0.5 * detail / detail_total
+                } else {
+                    0.5
                 };
-                shade += k[lvl] * c;
-                detail += k[lvl] * c;
-                n_i = n_next;
+                orow[x] = (
+                    if s.is_finite() { s } else { 0.5 },
+                    if cb.is_finite() { cb } else { 0.0 },
+                    if d.is_finite() { d } else { 0.5 },
+                );
             }
-            let cb = dot3(n_i, l).clamp(-1.0, 1.0);
-            shade += k[b] * cb;
-            let s = 0.5 + 0.5 * shade;
-            let d = if detail_total > 0.0 {
-                0.5 + 0.5 * detail / detail_total
-            } else {
-                0.5
-            };
-            (
-                if s.is_finite() { s } else { 0.5 },
-                if cb.is_finite() { cb } else { 0.0 },
-                if d.is_finite() { d } else { 0.5 },
-            )
-        })
-        .collect()
+        },
+    );
+    out
 }
 
 /// sRGB-encoded tone to linear light.

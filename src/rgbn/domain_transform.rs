@@ -18,7 +18,7 @@
 
 use rayon::prelude::*;
 
-use super::plane::Plane;
+use super::plane::{transpose, Plane};
 
 /// Distance across a mask edge: large enough that `a^d` underflows to 0.
 const CUT: f32 = 1.0e4;
@@ -83,11 +83,19 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
         .collect();
     planes.push(weight.clone());
     let ct_h = cumulative(&d.dh, w);
-    let ct_v = cumulative_columns(&d.dv, w, h);
+    // Column passes run as row passes on the transposed plane (every row in parallel).
+    let dv_t = transpose(&Plane {
+        width: w,
+        height: h,
+        data: d.dv.clone(),
+    });
+    let ct_vt = cumulative(&dv_t.data, h);
     planes.par_iter_mut().for_each(|p| {
         for _ in 0..PASSES {
             box_rows(&mut p.data, &ct_h, w, radius);
-            box_columns(&mut p.data, &ct_v, w, h, radius);
+            let mut t = transpose(p);
+            box_rows(&mut t.data, &ct_vt, h, radius);
+            *p = transpose(&t);
         }
     });
     let sw = planes.pop().unwrap_or_else(|| Plane::new(w, h));
@@ -121,58 +129,6 @@ fn cumulative(d: &[f32], row_len: usize) -> Vec<f64> {
     ct
 }
 
-/// Transformed-domain coordinate of every pixel down its column, row-major.
-fn cumulative_columns(dv: &[f32], w: usize, h: usize) -> Vec<f64> {
-    let mut ct = vec![0.0f64; w * h];
-    for y in 1..h {
-        for x in 0..w {
-            ct[y * w + x] = ct[(y - 1) * w + x] + f64::from(dv[y * w + x]);
-        }
-    }
-    ct
-}
-
-/// The column version of [`box_rows`], swept row by row (cache-friendly, no transpose):
-/// every column keeps its own window bounds, which only move down.
-fn box_columns(data: &mut [f32], ct: &[f64], w: usize, h: usize, radius: f32) {
-    let r = f64::from(radius.max(0.5));
-    let norm = 1.0 / (2.0 * r);
-    let mut prefix = vec![0.0f64; (h + 1) * w];
-    for y in 0..h {
-        for x in 0..w {
-            prefix[(y + 1) * w + x] = prefix[y * w + x] + f64::from(data[y * w + x]);
-        }
-    }
-    let vals: Vec<f64> = data.iter().map(|&v| f64::from(v)).collect();
-    let mut lo = vec![0usize; w];
-    let mut hi = vec![0usize; w];
-    for y in 0..h {
-        for x in 0..w {
-            let c = ct[y * w + x];
-            let (a, b) = (c - r, c + r);
-            let (mut l, mut u) = (lo[x], hi[x].max(y));
-            while ct[l * w + x] + 0.5 <= a {
-                l += 1;
-            }
-            while u + 1 < h && ct[(u + 1) * w + x] - 0.5 < b {
-                u += 1;
-            }
-            lo[x] = l;
-            hi[x] = u;
-            let ov = |k: usize| ((ct[k * w + x] + 0.5).min(b) - (ct[k * w + x] - 0.5).max(a)).clamp(0.0, 1.0);
-            let sum = if l == u {
-                vals[l * w + x] * ov(l)
-            } else {
-                prefix[(u + 1) * w + x]
-                    - prefix[l * w + x]
-                    - (1.0 - ov(l)) * vals[l * w + x]
-                    - (1.0 - ov(u)) * vals[u * w + x]
-            };
-            data[y * w + x] = (sum * norm) as f32;
-        }
-    }
-}
-
 /// Replace every value by its box integral over `[t - radius, t + radius]` in the
 /// transformed domain, `t` being its own coordinate. Each pixel owns a cell of width 1
 /// around its coordinate and the two boundary cells count by their overlap, so the box
@@ -181,14 +137,18 @@ fn box_columns(data: &mut [f32], ct: &[f64], w: usize, h: usize, radius: f32) {
 fn box_rows(data: &mut [f32], ct: &[f64], row_len: usize, radius: f32) {
     let r = f64::from(radius.max(0.5));
     let norm = 1.0 / (2.0 * r);
-    data.par_chunks_mut(row_len)
-        .zip(ct.par_chunks(row_len))
-        .for_each(|(row, c)| {
+    data.par_chunks_mut(row_len).zip(ct.par_chunks(row_len)).for_each_init(
+        || (Vec::<f64>::new(), Vec::<f64>::new()),
+        |(vals, prefix), (row, c)| {
             let n = row.len();
-            let vals: Vec<f64> = row.iter().map(|&v| f64::from(v)).collect();
-            let mut prefix = vec![0.0f64; n + 1];
-            for x in 0..n {
-                prefix[x + 1] = prefix[x] + vals[x];
+            vals.clear();
+            vals.extend(row.iter().map(|&v| f64::from(v)));
+            prefix.clear();
+            prefix.push(0.0);
+            let mut acc = 0.0f64;
+            for &v in vals.iter() {
+                acc += v;
+                prefix.push(acc);
             }
             let overlap =
                 |k: usize, a: f64, b: f64| -> f64 { ((c[k] + 0.5).min(b) - (c[k] - 0.5).max(a)).clamp(0.0, 1.0) };
@@ -214,7 +174,8 @@ fn box_rows(data: &mut [f32], ct: &[f64], row_len: usize, radius: f32) {
                 };
                 row[x] = (sum * norm) as f32;
             }
-        });
+        },
+    );
 }
 
 #[cfg(test)]

@@ -91,7 +91,14 @@ pub fn convolve_separable(p: &Plane, taps: &[f32]) -> Plane {
     tmp.par_chunks_mut(w.max(1))
         .zip(p.data.par_chunks(w.max(1)))
         .for_each(|(out, row)| {
+            let ru = r as usize;
             for (x, o) in out.iter_mut().enumerate() {
+                if x >= ru && x + ru < w {
+                    // Interior: every tap in range, no index arithmetic per tap.
+                    let win = &row[x - ru..=x + ru];
+                    *o = win.iter().zip(taps).map(|(a, b)| a * b).sum();
+                    continue;
+                }
                 let lo = (x as isize - r).max(0) as usize;
                 let hi = ((x as isize + r) as usize).min(w - 1);
                 let mut acc = 0.0;
@@ -125,40 +132,36 @@ pub fn convolve_separable(p: &Plane, taps: &[f32]) -> Plane {
 pub fn downsample2(channels: &[Plane], weight: &Plane) -> (Vec<Plane>, Plane) {
     let (w, h) = (weight.width, weight.height);
     let (cw, ch) = (w.div_ceil(2), h.div_ceil(2));
-    let coarse_w = Plane::from_fn(cw, ch, |i| {
-        let (cx, cy) = (i % cw, i / cw);
-        let mut s = 0.0;
-        for (x, y) in quad(cx, cy, w, h) {
-            s += weight.at(x, y);
-        }
-        s / 4.0
-    });
-    let out = channels
-        .iter()
-        .map(|c| {
-            Plane::from_fn(cw, ch, |i| {
-                let (cx, cy) = (i % cw, i / cw);
-                let (mut s, mut sw) = (0.0, 0.0);
-                for (x, y) in quad(cx, cy, w, h) {
-                    let wt = weight.at(x, y);
-                    s += wt * c.at(x, y);
-                    sw += wt;
-                }
-                if sw > 0.0 {
-                    s / sw
-                } else {
-                    0.0
-                }
-            })
-        })
+    let mut coarse_w = Plane::new(cw, ch);
+    let mut out: Vec<Plane> = channels.iter().map(|_| Plane::new(cw, ch)).collect();
+    let mut per_row: Vec<(&mut [f32], Vec<&mut [f32]>)> = coarse_w
+        .data
+        .chunks_mut(cw.max(1))
+        .map(|r| (r, Vec::with_capacity(channels.len())))
         .collect();
+    for p in out.iter_mut() {
+        for (y, r) in p.data.chunks_mut(cw.max(1)).enumerate() {
+            per_row[y].1.push(r);
+        }
+    }
+    per_row.par_iter_mut().enumerate().for_each(|(cy, (wrow, outs))| {
+        let (y0, y1) = (2 * cy, (2 * cy + 1).min(h - 1));
+        let (wr0, wr1) = (&weight.data[y0 * w..(y0 + 1) * w], &weight.data[y1 * w..(y1 + 1) * w]);
+        for cx in 0..cw {
+            let (x0, x1) = (2 * cx, (2 * cx + 1).min(w - 1));
+            wrow[cx] = (wr0[x0] + wr0[x1] + wr1[x0] + wr1[x1]) / 4.0;
+        }
+        for (c, o) in channels.iter().zip(outs.iter_mut()) {
+            let (r0, r1) = (&c.data[y0 * w..(y0 + 1) * w], &c.data[y1 * w..(y1 + 1) * w]);
+            for cx in 0..cw {
+                let (x0, x1) = (2 * cx, (2 * cx + 1).min(w - 1));
+                let s = wr0[x0] * r0[x0] + wr0[x1] * r0[x1] + wr1[x0] * r1[x0] + wr1[x1] * r1[x1];
+                let sw = wr0[x0] + wr0[x1] + wr1[x0] + wr1[x1];
+                o[cx] = if sw > 0.0 { s / sw } else { 0.0 };
+            }
+        }
+    });
     (out, coarse_w)
-}
-
-fn quad(cx: usize, cy: usize, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
-    let xs = [2 * cx, (2 * cx + 1).min(w - 1)];
-    let ys = [2 * cy, (2 * cy + 1).min(h - 1)];
-    ys.into_iter().flat_map(move |y| xs.into_iter().map(move |x| (x, y)))
 }
 
 /// Continuous coarse coordinate of fine pixel `x` for a decimation by `factor`.
@@ -169,32 +172,122 @@ pub fn fine_to_coarse(x: usize, factor: usize) -> f32 {
 
 /// Bilinear, weight-aware interpolation of a coarse level back to `width × height`: coarse
 /// pixels with zero weight (outside the mask) do not pull the result towards zero.
+///
+/// Separable: the weighted bilinear `Σ b·w·c / Σ b·w` is the bilinear of `w·c` over the
+/// bilinear of `w`, so each fine row interpolates two coarse rows once and then every fine
+/// pixel blends two coarse columns (the same value as [`sample_weighted`], in a few flops).
 pub fn upsample(coarse: &[Plane], coarse_w: &Plane, factor: usize, width: usize, height: usize) -> Vec<Plane> {
     if factor == 1 {
         return coarse.to_vec();
     }
     let mut out: Vec<Plane> = coarse.iter().map(|_| Plane::new(width, height)).collect();
-    let rows: Vec<Vec<Vec<f32>>> = (0..height)
-        .into_par_iter()
-        .map(|y| {
-            let mut rows = vec![vec![0.0f32; width]; coarse.len()];
-            let v = fine_to_coarse(y, factor);
-            for x in 0..width {
-                let u = fine_to_coarse(x, factor);
-                let vals = sample_weighted(coarse, coarse_w, u, v);
-                for (c, r) in rows.iter_mut().enumerate() {
-                    r[x] = vals[c];
-                }
-            }
-            rows
-        })
-        .collect();
-    for (y, r) in rows.into_iter().enumerate() {
-        for (c, row) in r.into_iter().enumerate() {
-            out[c].data[y * width..(y + 1) * width].copy_from_slice(&row);
+    // Row y of every output channel, gathered so one task fills one fine row of all.
+    let mut per_row: Vec<Vec<&mut [f32]>> = (0..height).map(|_| Vec::with_capacity(coarse.len())).collect();
+    for p in out.iter_mut() {
+        for (y, r) in p.data.chunks_mut(width.max(1)).enumerate() {
+            per_row[y].push(r);
         }
     }
+    let cols = ColumnTaps::new(width, factor, coarse_w.width);
+    per_row.par_iter_mut().enumerate().for_each_init(
+        || UpsampleScratch::new(coarse.len(), coarse_w.width),
+        |scratch, (y, outs)| {
+            scratch.interpolate_row(coarse, coarse_w, fine_to_coarse(y, factor));
+            for (c, o) in outs.iter_mut().enumerate() {
+                scratch.blend_columns(&cols, c, o);
+            }
+        },
+    );
     out
+}
+
+/// For every fine column: the two coarse columns it lies between and the fraction.
+#[derive(Debug, Clone)]
+pub struct ColumnTaps {
+    pub i0: Vec<u32>,
+    pub i1: Vec<u32>,
+    pub fx: Vec<f32>,
+}
+
+impl ColumnTaps {
+    pub fn new(width: usize, factor: usize, coarse_width: usize) -> Self {
+        let mut t = Self {
+            i0: Vec::with_capacity(width),
+            i1: Vec::with_capacity(width),
+            fx: Vec::with_capacity(width),
+        };
+        for x in 0..width {
+            let (i0, i1, fx) = lerp_index(fine_to_coarse(x, factor), coarse_width);
+            t.i0.push(i0 as u32);
+            t.i1.push(i1 as u32);
+            t.fx.push(fx);
+        }
+        t
+    }
+}
+
+/// One coarse row interpolated vertically: `w·c` per channel and `w`.
+#[derive(Debug, Clone)]
+pub struct UpsampleScratch {
+    pub wc: Vec<Vec<f32>>,
+    pub w: Vec<f32>,
+}
+
+impl UpsampleScratch {
+    pub fn new(channels: usize, coarse_width: usize) -> Self {
+        Self {
+            wc: vec![vec![0.0; coarse_width]; channels],
+            w: vec![0.0; coarse_width],
+        }
+    }
+
+    /// Interpolate coarse rows around coarse coordinate `v`.
+    pub fn interpolate_row(&mut self, coarse: &[Plane], coarse_w: &Plane, v: f32) {
+        let cw = coarse_w.width;
+        let (j0, j1, fy) = lerp_index(v, coarse_w.height);
+        let (a, b) = (1.0 - fy, fy);
+        let w0 = &coarse_w.data[j0 * cw..(j0 + 1) * cw];
+        let w1 = &coarse_w.data[j1 * cw..(j1 + 1) * cw];
+        for i in 0..cw {
+            self.w[i] = a * w0[i] + b * w1[i];
+        }
+        for (c, p) in coarse.iter().enumerate() {
+            let r0 = &p.data[j0 * cw..(j0 + 1) * cw];
+            let r1 = &p.data[j1 * cw..(j1 + 1) * cw];
+            let out = &mut self.wc[c];
+            for i in 0..cw {
+                out[i] = a * w0[i] * r0[i] + b * w1[i] * r1[i];
+            }
+        }
+    }
+
+    /// Fine row of channel `c` from the interpolated coarse row.
+    pub fn blend_columns(&self, cols: &ColumnTaps, c: usize, out: &mut [f32]) {
+        let wc = &self.wc[c];
+        for (x, o) in out.iter_mut().enumerate() {
+            let (i0, i1, fx) = (cols.i0[x] as usize, cols.i1[x] as usize, cols.fx[x]);
+            let sw = (1.0 - fx) * self.w[i0] + fx * self.w[i1];
+            let acc = (1.0 - fx) * wc[i0] + fx * wc[i1];
+            *o = if sw > 1e-12 { acc / sw } else { 0.0 };
+        }
+    }
+
+    /// Fine row of channels 0 and 1 together (one weight blend for both).
+    pub fn blend_pair(&self, cols: &ColumnTaps, out0: &mut [f32], out1: &mut [f32]) {
+        let (a0, a1) = (&self.wc[0], &self.wc[1]);
+        for x in 0..out0.len() {
+            let (i0, i1, fx) = (cols.i0[x] as usize, cols.i1[x] as usize, cols.fx[x]);
+            let sw = (1.0 - fx) * self.w[i0] + fx * self.w[i1];
+            if sw > 1e-12 {
+                let inv = 1.0 / sw;
+                out0[x] = ((1.0 - fx) * a0[i0] + fx * a0[i1]) * inv;
+                out1[x] = ((1.0 - fx) * a1[i0] + fx * a1[i1]) * inv;
+            } else {
+                out0[x] = 0.0;
+                out1[x] = 0.0;
+            }
+        }
+    }
 }
 
 /// Weight-normalised bilinear sample of several channels at coarse coordinates (u, v).
@@ -257,23 +350,54 @@ pub fn smooth_weighted(channels: &[Plane], weight: &Plane, sigma_px: f32) -> Smo
         wt = w;
         f *= 2;
     }
+    blur_decimated(&ch, &wt, factor, sigma_px)
+}
+
+/// The raw (unblurred) decimations of `channels` at factors 1, 2, 4, ..., `max_factor`,
+/// so that several blurs can share them (each [`smooth_weighted`] would decimate again).
+pub fn decimations(channels: &[Plane], weight: &Plane, max_factor: usize) -> Vec<(Vec<Plane>, Plane)> {
+    let mut out = vec![(channels.to_vec(), weight.clone())];
+    let mut f = 1;
+    while f < max_factor {
+        let (c, w) = {
+            let (c, w) = &out[out.len() - 1];
+            downsample2(c, w)
+        };
+        out.push((c, w));
+        f *= 2;
+    }
+    out
+}
+
+/// [`smooth_weighted`] from a precomputed decimation list ([`decimations`]).
+pub fn smooth_weighted_from(decimated: &[(Vec<Plane>, Plane)], sigma_px: f32) -> Smoothed {
+    let factor = factor_for_sigma(sigma_px);
+    let k = (factor.trailing_zeros() as usize).min(decimated.len() - 1);
+    let (ch, wt) = &decimated[k];
+    blur_decimated(ch, wt, 1 << k, sigma_px)
+}
+
+/// The Gaussian blur of already-decimated channels (`factor` fine pixels per sample).
+fn blur_decimated(ch: &[Plane], wt: &Plane, factor: usize, sigma_px: f32) -> Smoothed {
     // The 2×2 boxes already blurred by variance (f²-1)/12 fine px².
     let box_var = ((factor * factor) as f32 - 1.0) / 12.0;
     let sigma_c = ((sigma_px * sigma_px - box_var).max(0.0)).sqrt() / factor as f32;
     let taps = gaussian_taps(sigma_c);
-    let weighted: Vec<Plane> = ch
+    let mut planes: Vec<Plane> = ch
         .iter()
         .map(|c| {
             let mut p = c.clone();
             p.data.iter_mut().zip(&wt.data).for_each(|(v, w)| *v *= w);
-            convolve_separable(&p, &taps)
+            p
         })
         .collect();
-    let sw = convolve_separable(&wt, &taps);
-    let channels = weighted
+    planes.push(wt.clone());
+    let mut blurred: Vec<Plane> = planes.iter().map(|p| convolve_separable(p, &taps)).collect();
+    let sw = blurred.pop().unwrap_or_else(|| Plane::new(wt.width, wt.height));
+    let channels = blurred
         .into_iter()
         .map(|mut p| {
-            p.data.iter_mut().zip(&sw.data).for_each(|(v, w)| {
+            p.data.par_iter_mut().zip(sw.data.par_iter()).for_each(|(v, w)| {
                 *v = if *w > 1e-6 { *v / w } else { 0.0 };
             });
             p

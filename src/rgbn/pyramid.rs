@@ -6,7 +6,10 @@
 //! ten-level scale space of a 3 Mpx image costs about three full-resolution blurs.
 
 use super::filter::{normal_of_gradient, Gradient, NZ_MIN};
-use super::plane::{fine_to_coarse, sample_weighted, Smoothed};
+use super::plane::{
+    decimations, factor_for_sigma, fine_to_coarse, sample_weighted, smooth_weighted_from, ColumnTaps, Smoothed,
+    UpsampleScratch,
+};
 use super::Rgbn;
 
 /// One level: `smoothed.channels` are `(p, q)` at `smoothed.factor` fine pixels spacing.
@@ -35,11 +38,14 @@ impl ScaleSpace {
     }
 
     pub fn from_gradient(g: &Gradient, sigmas_px: &[f32]) -> Self {
+        // Every level of the same decimation shares one chain of 2×2 reductions.
+        let max_factor = sigmas_px.iter().map(|&s| factor_for_sigma(s)).max().unwrap_or(1);
+        let dec = decimations(&[g.p.clone(), g.q.clone()], &g.weight, max_factor);
         let levels = sigmas_px
             .iter()
             .map(|&s| Level {
                 sigma_px: s,
-                smoothed: g.smooth(s),
+                smoothed: smooth_weighted_from(&dec, s),
             })
             .collect();
         Self {
@@ -63,20 +69,85 @@ impl ScaleSpace {
         normal_of_gradient(pq[0], pq[1])
     }
 
+    /// Column interpolation tables of every level, for [`ScaleSpace::row_normals`].
+    pub fn column_taps(&self) -> Vec<ColumnTaps> {
+        self.levels
+            .iter()
+            .map(|l| ColumnTaps::new(self.width, l.smoothed.factor, l.smoothed.weight.width))
+            .collect()
+    }
+
+    /// Per-thread scratch for [`ScaleSpace::row_normals`].
+    pub fn row_scratch(&self) -> RowScratch {
+        RowScratch {
+            levels: self
+                .levels
+                .iter()
+                .map(|l| UpsampleScratch::new(2, l.smoothed.weight.width))
+                .collect(),
+            p: vec![0.0; self.width],
+            q: vec![0.0; self.width],
+        }
+    }
+
+    /// The level's unit normals along fine row `row` (the same values as
+    /// [`ScaleSpace::normal_at`], interpolated separably: two coarse rows once, then two
+    /// taps per pixel).
+    pub fn row_normals(
+        &self,
+        level: usize,
+        row: usize,
+        taps: &[ColumnTaps],
+        scratch: &mut RowScratch,
+        out: &mut [[f32; 3]],
+    ) {
+        let s = &self.levels[level].smoothed;
+        let w = self.width;
+        if s.factor == 1 {
+            let (p, q) = (
+                &s.channels[0].data[row * w..(row + 1) * w],
+                &s.channels[1].data[row * w..(row + 1) * w],
+            );
+            for x in 0..w {
+                out[x] = normal_of_gradient(p[x], q[x]);
+            }
+            return;
+        }
+        let sc = &mut scratch.levels[level];
+        sc.interpolate_row(&s.channels, &s.weight, fine_to_coarse(row, s.factor));
+        sc.blend_pair(&taps[level], &mut scratch.p, &mut scratch.q);
+        for x in 0..w {
+            out[x] = normal_of_gradient(scratch.p[x], scratch.q[x]);
+        }
+    }
+
     /// The level's normals at full resolution, zero outside `mask`.
     pub fn normals(&self, level: usize, mask: &[bool]) -> Vec<[f32; 3]> {
         use rayon::prelude::*;
-        (0..self.width * self.height)
-            .into_par_iter()
-            .map(|i| {
-                if mask[i] {
-                    self.normal_at(level, i % self.width, i / self.width)
-                } else {
-                    [0.0; 3]
+        let w = self.width;
+        let taps = self.column_taps();
+        let mut out = vec![[0.0f32; 3]; w * self.height];
+        out.par_chunks_mut(w.max(1)).enumerate().for_each_init(
+            || self.row_scratch(),
+            |scratch, (y, row)| {
+                self.row_normals(level, y, &taps, scratch, row);
+                for (o, &m) in row.iter_mut().zip(&mask[y * w..(y + 1) * w]) {
+                    if !m {
+                        *o = [0.0; 3];
+                    }
                 }
-            })
-            .collect()
+            },
+        );
+        out
     }
+}
+
+/// Scratch rows for [`ScaleSpace::row_normals`].
+#[derive(Debug, Clone)]
+pub struct RowScratch {
+    levels: Vec<UpsampleScratch>,
+    p: Vec<f32>,
+    q: Vec<f32>,
 }
 
 #[cfg(test)]
