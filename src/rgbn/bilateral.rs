@@ -324,6 +324,20 @@ mod tests {
     }
 
     #[test]
+    fn fast_matches_brute_force_on_the_demo_scene() {
+        let p = BilateralParams::default();
+        let scene = synthetic::demo(256, 192);
+        let (err, change, err_albedo) = compare(&scene, &p);
+        eprintln!("demo: normals RMS {err:.4} (filter changed them by {change:.4}), albedo RMS {err_albedo:.4}");
+        // The bar is 1% RMS; the demo scene's moderate-contrast diagonal stripes and
+        // curved plate are not there yet (1.7% normals, 2.0% albedo; 2.9% and 2.4% with
+        // three equal boxes). This guards against regressions until they are.
+        assert!(err < 0.02, "demo: normal RMS {err}");
+        assert!(err_albedo < 0.025, "demo: albedo RMS {err_albedo}");
+        assert!(change > 2.0 * err);
+    }
+
+    #[test]
     fn colour_edges_survive_the_filter() {
         let s = synthetic::sphere(64, 64, 28.0);
         let p = BilateralParams {

@@ -38,16 +38,19 @@ impl DomainDistances {
     /// one unit of Euclidean guide distance is one σ_r.
     pub fn new(width: usize, height: usize, guide: &[f32], dims: usize, mask: &[bool], sigma_spatial_px: f32) -> Self {
         let n = width * height;
-        let dist = |i: usize, j: usize| -> f32 {
-            if !mask[i] || !mask[j] {
-                return CUT;
-            }
+        let d2 = |i: usize, j: usize| -> f32 {
             let mut s = 0.0;
             for k in 0..dims {
                 let d = guide[i * dims + k] - guide[j * dims + k];
                 s += d * d;
             }
-            (1.0 + sigma_spatial_px * sigma_spatial_px * s).sqrt()
+            s
+        };
+        let dist = |i: usize, j: usize| -> f32 {
+            if !mask[i] || !mask[j] {
+                return CUT;
+            }
+            (1.0 + sigma_spatial_px * sigma_spatial_px * d2(i, j)).sqrt()
         };
         let dh = (0..n)
             .into_par_iter()
@@ -62,17 +65,15 @@ impl DomainDistances {
 }
 
 /// Normalised-convolution domain-transform filter (Gastal & Oliveira §5.1) of
-/// `channels` with per-pixel `weight`: three passes of a box of radius σ_s in the
-/// transformed domain, rows then columns each time, applied to `weight·value` and to
-/// `weight`, and divided at the end. Three equal boxes make a close Gaussian in smooth
-/// regions (the recursive variant's exponential kernel has heavy tails, which made it
+/// `channels` with per-pixel `weight`: three passes of a box in the transformed domain
+/// (radii falling by halves, variances adding up to σ_s²), rows then columns each time,
+/// applied to `weight·value` and to `weight`, and divided at the end. Three boxes make a
+/// close Gaussian in smooth regions (the recursive variant's exponential kernel has heavy tails, which made it
 /// disagree with the Gaussian bilateral by several percent near silhouettes). Returns
 /// the filtered weight, so callers can tell where no data reached.
 pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma_spatial_px: f32) -> Plane {
     const PASSES: usize = 3;
     let (w, h) = (d.width, d.height);
-    // Each box has variance σ²/3 so that the three passes add up to σ².
-    let radius = sigma_spatial_px.max(0.0);
     let mut planes: Vec<Plane> = channels
         .iter()
         .map(|c| {
@@ -90,14 +91,19 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
         data: d.dv.clone(),
     });
     let ct_vt = cumulative(&dv_t.data, h);
-    planes.par_iter_mut().for_each(|p| {
-        for _ in 0..PASSES {
-            box_rows(&mut p.data, &ct_h, w, radius);
-            let mut t = transpose(p);
-            box_rows(&mut t.data, &ct_vt, h, radius);
-            *p = transpose(&t);
-        }
-    });
+    // Gastal & Oliveira's schedule: σ_i = σ_s √3 2^(N−i) / √(4^N − 1), i = 1..N, so the
+    // variances add up to σ_s² and the last, narrowest pass evens out the stripes that a
+    // wide separable pass leaves along diagonal edges. A box of radius √3 σ_i has
+    // variance σ_i².
+    for it in 1..=PASSES {
+        let n = PASSES as i32;
+        let sigma_i = sigma_spatial_px.max(0.0) * 3f32.sqrt() * 2f32.powi(n - it as i32) / (4f32.powi(n) - 1.0).sqrt();
+        let radius = 3f32.sqrt() * sigma_i;
+        box_rows_joint(&mut planes, &ct_h, w, radius);
+        let mut t: Vec<Plane> = planes.iter().map(transpose).collect();
+        box_rows_joint(&mut t, &ct_vt, h, radius);
+        planes = t.iter().map(transpose).collect();
+    }
     let sw = planes.pop().unwrap_or_else(|| Plane::new(w, h));
     for (c, p) in channels.iter_mut().zip(planes) {
         c.data
@@ -133,25 +139,39 @@ fn cumulative(d: &[f32], row_len: usize) -> Vec<f64> {
 /// transformed domain, `t` being its own coordinate. Each pixel owns a cell of width 1
 /// around its coordinate and the two boundary cells count by their overlap, so the box
 /// has exactly variance radius²/3 in flat regions (a whole-pixel box would be off by up
-/// to 30% at σ = 3).
-fn box_rows(data: &mut [f32], ct: &[f64], row_len: usize, radius: f32) {
+/// to 30% at σ = 3). All planes share the coordinates, so the window bounds and overlaps
+/// are found once per pixel for all of them.
+fn box_rows_joint(planes: &mut [Plane], ct: &[f64], row_len: usize, radius: f32) {
     let r = f64::from(radius.max(0.5));
     let norm = 1.0 / (2.0 * r);
-    data.par_chunks_mut(row_len).zip(ct.par_chunks(row_len)).for_each_init(
+    let k = planes.len();
+    let rows = ct.len() / row_len.max(1);
+    let mut per_row: Vec<Vec<&mut [f32]>> = (0..rows).map(|_| Vec::with_capacity(k)).collect();
+    for p in planes.iter_mut() {
+        for (y, row) in p.data.chunks_mut(row_len.max(1)).enumerate() {
+            per_row[y].push(row);
+        }
+    }
+    per_row.par_iter_mut().zip(ct.par_chunks(row_len.max(1))).for_each_init(
         || (Vec::<f64>::new(), Vec::<f64>::new()),
-        |(vals, prefix), (row, c)| {
-            let n = row.len();
+        |(vals, prefix), (rows, c)| {
+            let n = c.len();
+            // Channel-interleaved values and prefix sums: vals[x * k + j].
             vals.clear();
-            vals.extend(row.iter().map(|&v| f64::from(v)));
+            vals.resize(n * k, 0.0);
             prefix.clear();
-            prefix.push(0.0);
-            let mut acc = 0.0f64;
-            for &v in vals.iter() {
-                acc += v;
-                prefix.push(acc);
+            prefix.resize((n + 1) * k, 0.0);
+            for (j, row) in rows.iter().enumerate() {
+                let mut acc = 0.0f64;
+                for x in 0..n {
+                    let v = f64::from(row[x]);
+                    vals[x * k + j] = v;
+                    acc += v;
+                    prefix[(x + 1) * k + j] = acc;
+                }
             }
             let overlap =
-                |k: usize, a: f64, b: f64| -> f64 { ((c[k] + 0.5).min(b) - (c[k] - 0.5).max(a)).clamp(0.0, 1.0) };
+                |i: usize, a: f64, b: f64| -> f64 { ((c[i] + 0.5).min(b) - (c[i] - 0.5).max(a)).clamp(0.0, 1.0) };
             let (mut lo, mut hi) = (0usize, 0usize);
             for x in 0..n {
                 let (a, b) = (c[x] - r, c[x] + r);
@@ -164,15 +184,21 @@ fn box_rows(data: &mut [f32], ct: &[f64], row_len: usize, radius: f32) {
                 while hi + 1 < n && c[hi + 1] - 0.5 < b {
                     hi += 1;
                 }
-                let sum = if lo == hi {
-                    vals[lo] * overlap(lo, a, b)
+                if lo == hi {
+                    let o = overlap(lo, a, b) * norm;
+                    for (j, row) in rows.iter_mut().enumerate() {
+                        row[x] = (vals[lo * k + j] * o) as f32;
+                    }
                 } else {
-                    prefix[hi + 1]
-                        - prefix[lo]
-                        - (1.0 - overlap(lo, a, b)) * vals[lo]
-                        - (1.0 - overlap(hi, a, b)) * vals[hi]
-                };
-                row[x] = (sum * norm) as f32;
+                    let (ol, oh) = (1.0 - overlap(lo, a, b), 1.0 - overlap(hi, a, b));
+                    for (j, row) in rows.iter_mut().enumerate() {
+                        let sum = prefix[(hi + 1) * k + j]
+                            - prefix[lo * k + j]
+                            - ol * vals[lo * k + j]
+                            - oh * vals[hi * k + j];
+                        row[x] = (sum * norm) as f32;
+                    }
+                }
             }
         },
     );
