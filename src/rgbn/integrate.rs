@@ -157,19 +157,71 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     }
 }
 
-/// `y += alpha * x`.
-fn axpy(y: &mut [f64], alpha: f64, x: &[f64]) {
-    if y.len() >= PAR_MIN {
-        y.par_iter_mut().zip(x).for_each(|(y, x)| *y += alpha * x);
+/// Per-pixel in-mask neighbours as bits (1 left, 2 right, 4 up, 8 down, 16 the pixel
+/// itself); 0 outside the mask.
+fn neighbour_bits(pr: &Problem) -> Vec<u8> {
+    let (w, h) = (pr.w, pr.h);
+    (0..w * h)
+        .map(|i| {
+            if !pr.mask[i] {
+                return 0;
+            }
+            let (x, y) = (i % w, i / w);
+            16 | u8::from(x > 0 && pr.mask[i - 1])
+                | u8::from(x + 1 < w && pr.mask[i + 1]) << 1
+                | u8::from(y > 0 && pr.mask[i - w]) << 2
+                | u8::from(y + 1 < h && pr.mask[i + w]) << 3
+        })
+        .collect()
+}
+
+/// `out = (L + εI) z` from the neighbour bits, and returns `z·out` (one pass over memory).
+fn apply_dot(bits: &[u8], w: usize, z: &[f64], out: &mut [f64]) -> f64 {
+    let row = |(y, o): (usize, &mut [f64])| -> f64 {
+        let mut s = 0.0;
+        for (x, ov) in o.iter_mut().enumerate() {
+            let i = y * w + x;
+            let b = bits[i];
+            if b == 0 {
+                *ov = 0.0;
+                continue;
+            }
+            let zi = z[i];
+            let mut acc = EPS * zi;
+            if b & 1 != 0 {
+                acc += zi - z[i - 1];
+            }
+            if b & 2 != 0 {
+                acc += zi - z[i + 1];
+            }
+            if b & 4 != 0 {
+                acc += zi - z[i - w];
+            }
+            if b & 8 != 0 {
+                acc += zi - z[i + w];
+            }
+            *ov = acc;
+            s += zi * acc;
+        }
+        s
+    };
+    if out.len() >= PAR_MIN {
+        out.par_chunks_mut(w).enumerate().map(row).sum()
     } else {
-        y.iter_mut().zip(x).for_each(|(y, x)| *y += alpha * x);
+        out.chunks_mut(w).enumerate().map(row).sum()
     }
 }
 
-/// Jacobi-preconditioned conjugate gradients from the initial guess `z`.
+/// Chunks of z, r (updated) and d, A·d, M⁻¹ (read) that one CG update pass visits.
+type UpdateChunks<'a> = ((&'a mut [f64], &'a mut [f64]), (&'a [f64], (&'a [f64], &'a [f64])));
+
+/// Jacobi-preconditioned conjugate gradients from the initial guess `z`. The vector
+/// updates of one iteration are fused into a single pass that also yields the next
+/// `r·M⁻¹r` and `r·r`.
 fn cg(pr: &Problem, z: &mut [f64], max_iter: usize, rel_tol: f64) {
     let b = pr.rhs();
     let n = z.len();
+    let bits = neighbour_bits(pr);
     let inv_diag: Vec<f64> = (0..n)
         .map(|i| if pr.mask[i] { 1.0 / (pr.degree(i) + EPS) } else { 0.0 })
         .collect();
@@ -177,30 +229,61 @@ fn cg(pr: &Problem, z: &mut [f64], max_iter: usize, rel_tol: f64) {
     pr.apply(z, &mut az);
     let mut r: Vec<f64> = (0..n).map(|i| if pr.mask[i] { b[i] - az[i] } else { 0.0 }).collect();
     let bnorm = dot(&b, &b).sqrt().max(1e-30);
-    let mut zr: Vec<f64> = r.iter().zip(&inv_diag).map(|(r, d)| r * d).collect();
-    let mut d = zr.clone();
-    let mut rz = dot(&r, &zr);
+    let zr: Vec<f64> = r.iter().zip(&inv_diag).map(|(r, d)| r * d).collect();
+    let mut d = zr;
+    let mut rz = dot(&r, &d);
+    let mut rr = dot(&r, &r);
     let mut ad = vec![0.0; n];
     for _ in 0..max_iter {
-        if dot(&r, &r).sqrt() <= rel_tol * bnorm {
+        if rr.sqrt() <= rel_tol * bnorm {
             break;
         }
-        pr.apply(&d, &mut ad);
-        let dad = dot(&d, &ad);
+        let dad = apply_dot(&bits, pr.w, &d, &mut ad);
         if dad.is_nan() || dad <= 0.0 {
             break;
         }
         let alpha = rz / dad;
-        axpy(z, alpha, &d);
-        axpy(&mut r, -alpha, &ad);
-        for ((o, r), dg) in zr.iter_mut().zip(&r).zip(&inv_diag) {
-            *o = r * dg;
-        }
-        let rz_new = dot(&r, &zr);
+        // z += αd; r −= α·Ad; and the sums for β and the stopping test.
+        let update = |((zc, rc), (dc, (adc, ic))): UpdateChunks<'_>| {
+            let (mut s_rz, mut s_rr) = (0.0f64, 0.0f64);
+            for k in 0..zc.len() {
+                zc[k] += alpha * dc[k];
+                rc[k] -= alpha * adc[k];
+                s_rz += rc[k] * rc[k] * ic[k];
+                s_rr += rc[k] * rc[k];
+            }
+            (s_rz, s_rr)
+        };
+        const CH: usize = 8192;
+        let (rz_new, rr_new) = if n >= PAR_MIN {
+            z.par_chunks_mut(CH)
+                .zip(r.par_chunks_mut(CH))
+                .zip(d.par_chunks(CH).zip(ad.par_chunks(CH).zip(inv_diag.par_chunks(CH))))
+                .map(update)
+                .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+        } else {
+            z.chunks_mut(CH)
+                .zip(r.chunks_mut(CH))
+                .zip(d.chunks(CH).zip(ad.chunks(CH).zip(inv_diag.chunks(CH))))
+                .map(update)
+                .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
+        };
         let beta = rz_new / rz.max(1e-300);
         rz = rz_new;
-        for (d, z) in d.iter_mut().zip(&zr) {
-            *d = z + beta * *d;
+        rr = rr_new;
+        let upd_d = |(dc, (rc, ic)): (&mut [f64], (&[f64], &[f64]))| {
+            for k in 0..dc.len() {
+                dc[k] = rc[k] * ic[k] + beta * dc[k];
+            }
+        };
+        if n >= PAR_MIN {
+            d.par_chunks_mut(CH)
+                .zip(r.par_chunks(CH).zip(inv_diag.par_chunks(CH)))
+                .for_each(upd_d);
+        } else {
+            d.chunks_mut(CH)
+                .zip(r.chunks(CH).zip(inv_diag.chunks(CH)))
+                .for_each(upd_d);
         }
     }
 }

@@ -115,6 +115,11 @@ pub fn image_space(rgbn: &Rgbn, nz: &[f32], radius_px: f32, brighter_fraction: f
         .flat_map(|dy| (-ri..=ri).map(move |dx| (dx, dy)))
         .filter(|&(dx, dy)| (dx * dx + dy * dy) as f32 <= r * r && (dx, dy) != (0, 0))
         .collect();
+    // Two exact shortcuts: the disc's maximum is at most the square's, so where the
+    // square (a separable max filter) is not `depth` above the centre no disc can be; and
+    // the scan stops once more pixels are not brighter than the fraction test allows.
+    let sq_max = square_max(nz, &rgbn.mask, w, h, ri.max(0) as usize);
+    let max_not_brighter = ((1.0 - s).max(0.0) * disc.len() as f32).floor() as u32 + 1;
     let rows: Vec<Vec<LineSample>> = (0..h)
         .into_par_iter()
         .map(|y| {
@@ -125,8 +130,14 @@ pub fn image_space(rgbn: &Rgbn, nz: &[f32], radius_px: f32, brighter_fraction: f
                     continue;
                 }
                 let v = nz[i];
+                if sq_max[i] - v <= depth {
+                    continue;
+                }
                 let (mut total, mut brighter, mut max) = (0u32, 0u32, v);
                 for &(dx, dy) in &disc {
+                    if total - brighter > max_not_brighter {
+                        break;
+                    }
                     let (xx, yy) = (x as isize + dx, y as isize + dy);
                     if xx < 0 || yy < 0 || xx >= w as isize || yy >= h as isize {
                         continue;
@@ -141,7 +152,8 @@ pub fn image_space(rgbn: &Rgbn, nz: &[f32], radius_px: f32, brighter_fraction: f
                     }
                     max = max.max(nz[j]);
                 }
-                if total == 0 {
+                // Too many not brighter: the full disc would fail the fraction test too.
+                if total == 0 || total - brighter > max_not_brighter {
                     continue;
                 }
                 let frac = brighter as f32 / total as f32;
@@ -158,6 +170,34 @@ pub fn image_space(rgbn: &Rgbn, nz: &[f32], radius_px: f32, brighter_fraction: f
         })
         .collect();
     rows.into_iter().flatten().collect()
+}
+
+/// Maximum of `v` over the masked pixels of the (2r+1)² square around each pixel
+/// (−∞ where there are none), rows then columns.
+fn square_max(v: &[f32], mask: &[bool], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let masked: Vec<f32> = v
+        .iter()
+        .zip(mask)
+        .map(|(&x, &m)| if m { x } else { f32::NEG_INFINITY })
+        .collect();
+    let mut rows = vec![f32::NEG_INFINITY; w * h];
+    rows.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, out)| {
+        let src = &masked[y * w..(y + 1) * w];
+        for (x, o) in out.iter_mut().enumerate() {
+            let (lo, hi) = (x.saturating_sub(r), (x + r).min(w - 1));
+            *o = src[lo..=hi].iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+        }
+    });
+    let mut out = vec![f32::NEG_INFINITY; w * h];
+    out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, o)| {
+        let (lo, hi) = (y.saturating_sub(r), (y + r).min(h - 1));
+        for yy in lo..=hi {
+            for (a, &b) in o.iter_mut().zip(&rows[yy * w..(yy + 1) * w]) {
+                *a = a.max(b);
+            }
+        }
+    });
+    out
 }
 
 #[cfg(test)]
