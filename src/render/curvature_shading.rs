@@ -55,12 +55,12 @@ pub fn multiscale_mean_curvature(ctx: &Ctx<'_>, p: &CurvatureParams) -> Plane {
             continue;
         }
         total += k;
-        let c = CurvatureField::from_smoothed(&level.smoothed);
+        let mut hm = CurvatureField::mean_of_smoothed(&level.smoothed);
         // The finest scale still gets σ ≥ 1 px so that σ·H stays a shape measure.
         let scale = level.sigma_px.max(1.0) * k;
-        let mut hm = c.mean;
-        hm.data.iter_mut().for_each(|v| *v *= scale);
-        let up = upsample(std::slice::from_ref(&hm), &c.weight, c.factor, w, h);
+        hm.data.par_iter_mut().for_each(|v| *v *= scale);
+        let s = &level.smoothed;
+        let up = upsample(std::slice::from_ref(&hm), &s.weight, s.factor, w, h);
         if let Some(u) = up.first() {
             acc.data
                 .par_iter_mut()

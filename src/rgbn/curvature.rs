@@ -114,6 +114,24 @@ pub fn local_from_derivatives(p: f32, q: f32, dn_dx: [f32; 3], dn_dy: [f32; 3]) 
     }
 }
 
+/// The mean curvature of [`local_from_derivatives`] alone.
+pub fn mean_from_derivatives(p: f32, q: f32, dn_dx: [f32; 3], dn_dy: [f32; 3]) -> f32 {
+    let tx = [1.0, 0.0, p];
+    let ty = [0.0, 1.0, q];
+    let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let (e, f, g) = (dot(tx, tx), dot(tx, ty), dot(ty, ty));
+    let l = dot(dn_dx, tx);
+    let m = 0.5 * (dot(dn_dx, ty) + dot(dn_dy, tx));
+    let n = dot(dn_dy, ty);
+    let det_i = (e * g - f * f).max(1e-12);
+    let mean = (e * n + g * l - 2.0 * f * m) / (2.0 * det_i);
+    if mean.is_finite() {
+        mean
+    } else {
+        0.0
+    }
+}
+
 /// The image-plane direction whose 3-D tangent is perpendicular to that of `v`.
 fn perpendicular_in_metric(v: [f32; 2], e: f32, f: f32, g: f32) -> [f32; 2] {
     // I(v, u) = 0  ⇒  u ∝ (-(f v0 + g v1), e v0 + f v1).
@@ -132,16 +150,33 @@ const VALID: f32 = 0.05;
 impl CurvatureField {
     /// Curvature of one smoothed level (`channels` = p, q).
     pub fn from_smoothed(s: &Smoothed) -> Self {
+        let locals = Self::per_point(s, local_from_derivatives);
+        Self::from_locals(s, &locals)
+    }
+
+    /// Only the mean curvature of one smoothed level (the same values as
+    /// `from_smoothed(s).mean`, without the principal directions), on the level's grid.
+    pub fn mean_of_smoothed(s: &Smoothed) -> Plane {
+        let data = Self::per_point(s, mean_from_derivatives);
+        Plane {
+            width: s.weight.width,
+            height: s.weight.height,
+            data,
+        }
+    }
+
+    /// `f(p, q, ∂n/∂x, ∂n/∂y)` at every grid point with data (default elsewhere).
+    fn per_point<T: Default + Send>(s: &Smoothed, f: impl Fn(f32, f32, [f32; 3], [f32; 3]) -> T + Sync) -> Vec<T> {
         let (w, h) = (s.weight.width, s.weight.height);
         let (p, q) = (&s.channels[0], &s.channels[1]);
         let spacing = s.factor as f32;
         let valid = |i: usize| s.weight.data[i] > VALID;
         let nrm = |i: usize| normal_of_gradient(p.data[i], q.data[i]);
-        let locals: Vec<Local> = (0..w * h)
+        (0..w * h)
             .into_par_iter()
             .map(|i| {
                 if !valid(i) {
-                    return Local::default();
+                    return T::default();
                 }
                 let (x, y) = (i % w, i / w);
                 let diff = |a: Option<usize>, b: Option<usize>| -> [f32; 3] {
@@ -170,9 +205,13 @@ impl CurvatureField {
                 let dn_dx = diff(right, left);
                 // y is up: the derivative along y is minus the one along rows.
                 let dn_dy = diff(up, down);
-                local_from_derivatives(p.data[i], q.data[i], dn_dx, dn_dy)
+                f(p.data[i], q.data[i], dn_dx, dn_dy)
             })
-            .collect();
+            .collect()
+    }
+
+    fn from_locals(s: &Smoothed, locals: &[Local]) -> Self {
+        let (w, h) = (s.weight.width, s.weight.height);
         let plane = |f: &dyn Fn(&Local) -> f32| Plane {
             width: w,
             height: h,
