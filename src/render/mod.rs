@@ -240,23 +240,35 @@ fn check(rgbn: &Rgbn) -> Result<()> {
     Ok(())
 }
 
-/// Evaluate a style expression to a picture.
+/// Evaluate a style expression to a picture. The layers of a composite are independent,
+/// so they are computed in parallel (their own serial parts, such as stroke pruning,
+/// then overlap) and combined in the written order, which keeps the result identical.
 pub fn evaluate(ctx: &Ctx<'_>, expr: &str) -> Result<Canvas> {
+    use rayon::prelude::*;
     let (w, h) = (ctx.rgbn.width, ctx.rgbn.height);
     let expr = expand(expr, 0)?;
     let mut terms = expr.split('+').map(str::trim);
     let first = terms.next().unwrap_or_default();
+    let factors: Vec<&str> = first.split('*').map(str::trim).collect();
+    let added: Vec<&str> = terms.collect();
+    let names: Vec<&str> = factors.iter().chain(&added).copied().collect();
+    let mut layers = names
+        .par_iter()
+        .map(|name| layer(ctx, name))
+        .collect::<Result<Vec<Layer>>>()?
+        .into_iter();
     let mut canvas: Option<Canvas> = None;
-    for factor in first.split('*').map(str::trim) {
-        let c = layer(ctx, factor)?.into_canvas(w, h, ctx.paper);
+    for _ in &factors {
+        let Some(l) = layers.next() else { break };
+        let c = l.into_canvas(w, h, ctx.paper);
         match &mut canvas {
             None => canvas = Some(c),
             Some(acc) => acc.multiply(&c),
         }
     }
     let mut canvas = canvas.ok_or_else(|| Error::Invalid("empty style".into()))?;
-    for t in terms {
-        match layer(ctx, t)? {
+    for (t, l) in added.iter().zip(layers) {
+        match l {
             Layer::Lines(inks) => inks.iter().for_each(|i| canvas.draw(i)),
             Layer::Image(_) => {
                 return Err(Error::Invalid(format!(
