@@ -144,9 +144,10 @@ pub fn quantised_albedo(ctx: &Ctx<'_>, p: &QuantiseParams) -> (Vec<[f32; 3]>, Ve
 }
 
 pub fn toon_colour(ctx: &Ctx<'_>) -> Canvas {
-    let (albedo, _) = quantised_albedo(ctx, &ctx.params.quantise);
     let tp = &ctx.params.toon;
-    let tone = toon_tone(&toon_normals(ctx, tp), ctx.light, tp);
+    // Colour and shading are filtered independently; their serial parts overlap.
+    let ((albedo, _), normals) = rayon::join(|| quantised_albedo(ctx, &ctx.params.quantise), || toon_normals(ctx, tp));
+    let tone = toon_tone(&normals, ctx.light, tp);
     paint_masked(ctx.rgbn, ctx.paper, |i| albedo[i].map(|c| (c * tone[i]).min(1.0)))
 }
 

@@ -71,8 +71,11 @@ pub fn watercolour(ctx: &Ctx<'_>, p: &WatercolourParams) -> Canvas {
         sigma_normal: 0.0,
         guide_smooth_px: 0.0,
     };
-    let albedo = display_albedo(&bilateral_albedo(rgbn, &bp, ctx.white, Method::Fast), &rgbn.mask, 1.0);
-    let normals = smooth_normals(rgbn, p.normal_sigma_px);
+    // Colour and shading are filtered independently; their serial parts overlap.
+    let (albedo, normals) = rayon::join(
+        || display_albedo(&bilateral_albedo(rgbn, &bp, ctx.white, Method::Fast), &rgbn.mask, 1.0),
+        || smooth_normals(rgbn, p.normal_sigma_px),
+    );
     let wash: Vec<[f32; 3]> = (0..w * h)
         .into_par_iter()
         .map(|i| {
