@@ -67,6 +67,40 @@ pub struct Pass<'a> {
     pub near: Option<NearGeometry<'a>>,
 }
 
+impl Pass<'_> {
+    /// Pixels on or just outside a calibration sphere are not part of the object.
+    fn excluded(&self, col: usize, row: usize) -> bool {
+        self.exclude
+            .iter()
+            .any(|c| (col as f64 + 0.5 - c.x).hypot(row as f64 + 0.5 - c.y) < c.r + 3.0)
+    }
+}
+
+/// One output row's slices, where every solver path stores its pixels the same way.
+struct RowOut<'a> {
+    normal: &'a mut [[f32; 3]],
+    albedo: &'a mut [[f32; 3]],
+    mask: &'a mut [bool],
+    conf: &'a mut [f32],
+    inl: &'a mut [u16],
+}
+
+impl RowOut<'_> {
+    fn put(&mut self, col: usize, r: &PixelResult, counts: &mut PassCounts) {
+        let Some(nv) = r.normal else { return };
+        self.normal[col] = nv;
+        self.albedo[col] = r.albedo;
+        self.mask[col] = true;
+        self.conf[col] = r.confidence;
+        self.inl[col] = r.inliers;
+        counts.solved += 1;
+        if r.iterations > 0 {
+            counts.reweighted += 1;
+            counts.iterations += usize::from(r.iterations);
+        }
+    }
+}
+
 /// Solve every pixel of the pass into `out` (which must be `Rgbn::empty` of the size)
 /// with the lane-wise solvers of [`block`] (AVX2 + FMA when the CPU has them).
 pub fn run(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
@@ -94,11 +128,6 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
         Method::Ls => Op::Ls,
         Method::Robust => Op::Robust,
     };
-    let excluded = |col: usize, row: usize| {
-        pass.exclude
-            .iter()
-            .any(|c| (col as f64 + 0.5 - c.x).hypot(row as f64 + 0.5 - c.y) < c.r + 3.0)
-    };
     let mut counts = out
         .normal
         .par_chunks_mut(w)
@@ -119,7 +148,7 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
             |(tile, pack, res, want), (row, ((((normal, albedo), mask), conf), inl))| {
                 let mut counts = PassCounts::default();
                 for col in 0..w {
-                    want[col] = pass.mask.is_none_or(|m| m.data[row * w + col]) && !excluded(col, row);
+                    want[col] = pass.mask.is_none_or(|m| m.data[row * w + col]) && !pass.excluded(col, row);
                 }
                 res.fill(PixelResult::masked());
                 for c0 in (0..w).step_by(TILE_PX) {
@@ -133,20 +162,15 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                 if op == Op::Robust {
                     block::dispatch(Op::Flush, portable, &job, tile, 0, 0, &[], 0, pack, res);
                 }
-                for col in 0..w {
-                    let r = &res[col];
-                    if let (true, Some(nv)) = (want[col], r.normal) {
-                        normal[col] = nv;
-                        albedo[col] = r.albedo;
-                        mask[col] = true;
-                        conf[col] = r.confidence;
-                        inl[col] = r.inliers;
-                        counts.solved += 1;
-                        if r.iterations > 0 {
-                            counts.reweighted += 1;
-                            counts.iterations += usize::from(r.iterations);
-                        }
-                    }
+                let mut row_out = RowOut {
+                    normal,
+                    albedo,
+                    mask,
+                    conf,
+                    inl,
+                };
+                for col in (0..w).filter(|&col| want[col]) {
+                    row_out.put(col, &res[col], &mut counts);
                 }
                 counts
             },
@@ -175,11 +199,6 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
         Some(pass.rows.soa.view())
     };
     let keep_dark = pass.mask.is_some();
-    let excluded = |col: usize, row: usize| {
-        pass.exclude
-            .iter()
-            .any(|c| (col as f64 + 0.5 - c.x).hypot(row as f64 + 0.5 - c.y) < c.r + 3.0)
-    };
     let mut counts = out
         .normal
         .par_chunks_mut(w)
@@ -197,7 +216,7 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
                     let i0 = row * w + c0;
                     let wanted = |p: usize| {
                         let col = c0 + p;
-                        pass.mask.is_none_or(|m| m.data[i0 + p]) && !excluded(col, row)
+                        pass.mask.is_none_or(|m| m.data[i0 + p]) && !pass.excluded(col, row)
                     };
                     if !(0..n).any(wanted) {
                         continue;
@@ -216,19 +235,14 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
                             Method::Ls => pixel::solve_ls(&px, pv, scratch),
                             Method::Robust => pixel::solve_robust(&px, pv, keep_dark, scratch),
                         };
-                        if let Some(nv) = r.normal {
-                            let col = c0 + p;
-                            normal[col] = nv;
-                            albedo[col] = r.albedo;
-                            mask[col] = true;
-                            conf[col] = r.confidence;
-                            inl[col] = r.inliers;
-                            counts.solved += 1;
-                            if r.iterations > 0 {
-                                counts.reweighted += 1;
-                                counts.iterations += usize::from(r.iterations);
-                            }
+                        RowOut {
+                            normal: &mut *normal,
+                            albedo: &mut *albedo,
+                            mask: &mut *mask,
+                            conf: &mut *conf,
+                            inl: &mut *inl,
                         }
+                        .put(c0 + p, &r, &mut counts);
                     }
                 }
                 counts
