@@ -19,7 +19,9 @@
 //! run-time CPU check.
 
 use super::kernel::LUMA;
+use super::lanes::{dot3, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
+use super::ls_lanes::{self, LsLights};
 use super::pixel::{
     PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING,
     SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
@@ -28,120 +30,9 @@ use super::tile::NearGeometry;
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 
-/// Pixels per lane block: eight f32 fill one AVX2 register.
-pub const L: usize = 8;
 /// Pixels per tile (a multiple of [`L`]).
 pub const TILE_PX: usize = 64;
 const BLOCKS: usize = TILE_PX / L;
-
-pub type V = [f32; L];
-const Z: V = [0.0; L];
-
-/// Eight f32 lanes. Every operation is a fixed 8-element loop the compiler turns into one
-/// vector instruction (one AVX2 register, or two SSE ones), so the kernels below read
-/// as scalar formulas on whole lanes.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct F8(V);
-
-impl F8 {
-    #[inline(always)]
-    fn splat(v: f32) -> Self {
-        Self([v; L])
-    }
-    #[inline(always)]
-    fn zip(self, o: Self, f: impl Fn(f32, f32) -> f32) -> Self {
-        let mut r = [0.0; L];
-        for l in 0..L {
-            r[l] = f(self.0[l], o.0[l]);
-        }
-        Self(r)
-    }
-    /// `self * b + c`, fused when `FMA`.
-    #[inline(always)]
-    fn mad<const FMA: bool>(self, b: Self, c: Self) -> Self {
-        let mut r = [0.0; L];
-        for l in 0..L {
-            r[l] = mad::<FMA>(self.0[l], b.0[l], c.0[l]);
-        }
-        Self(r)
-    }
-    #[inline(always)]
-    fn max(self, o: Self) -> Self {
-        self.zip(o, |a, b| if a > b { a } else { b })
-    }
-    #[inline(always)]
-    fn min(self, o: Self) -> Self {
-        self.zip(o, |a, b| if a < b { a } else { b })
-    }
-    #[inline(always)]
-    fn abs(self) -> Self {
-        let mut r = [0.0; L];
-        for l in 0..L {
-            r[l] = self.0[l].abs();
-        }
-        Self(r)
-    }
-    /// Lane-wise `if self > o { a } else { b }`.
-    #[inline(always)]
-    fn gt_select(self, o: Self, a: Self, b: Self) -> Self {
-        let mut r = [0.0; L];
-        for l in 0..L {
-            r[l] = if self.0[l] > o.0[l] { a.0[l] } else { b.0[l] };
-        }
-        Self(r)
-    }
-    /// Lane-wise `if self >= o { a } else { b }`.
-    #[inline(always)]
-    fn ge_select(self, o: Self, a: Self, b: Self) -> Self {
-        let mut r = [0.0; L];
-        for l in 0..L {
-            r[l] = if self.0[l] >= o.0[l] { a.0[l] } else { b.0[l] };
-        }
-        Self(r)
-    }
-}
-
-impl std::ops::Add for F8 {
-    type Output = Self;
-    #[inline(always)]
-    fn add(self, o: Self) -> Self {
-        self.zip(o, |a, b| a + b)
-    }
-}
-
-impl std::ops::Sub for F8 {
-    type Output = Self;
-    #[inline(always)]
-    fn sub(self, o: Self) -> Self {
-        self.zip(o, |a, b| a - b)
-    }
-}
-
-impl std::ops::Mul for F8 {
-    type Output = Self;
-    #[inline(always)]
-    fn mul(self, o: Self) -> Self {
-        self.zip(o, |a, b| a * b)
-    }
-}
-
-/// `x·a + y·b + z·c` lane-wise.
-#[inline(always)]
-fn dot3<const FMA: bool>(a: [F8; 3], x: F8, y: F8, z: F8) -> F8 {
-    a[2].mad::<FMA>(z, a[1].mad::<FMA>(y, a[0] * x))
-}
-
-const ZF: F8 = F8(Z);
-const ONE: F8 = F8([1.0; L]);
-
-#[inline(always)]
-fn mad<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
-    if FMA {
-        a.mul_add(b, c)
-    } else {
-        a * b + c
-    }
-}
 
 /// A tile: `BLOCKS` blocks of [`L`] pixels, each plane indexed `block * lights + light`.
 #[derive(Debug, Clone)]
@@ -418,16 +309,16 @@ fn f32v(b: Vec3) -> [f32; 3] {
 
 /// Per-lane finish sums: colour albedo numerators, Σ w·s², Σ w, Σ w·r², inliers.
 #[derive(Debug, Clone, Copy)]
-struct Finish {
-    num: [V; 3],
-    den: V,
-    wsum: V,
-    res2: V,
-    inliers: V,
+pub(super) struct Finish {
+    pub num: [V; 3],
+    pub den: V,
+    pub wsum: V,
+    pub res2: V,
+    pub inliers: V,
 }
 
 /// The result for lane `l` from its finish sums (as [`super::pixel`]'s `finish`).
-fn result(f: &Finish, l: usize, n: [f32; 3], rho: f64, iterations: u8) -> PixelResult {
+pub(super) fn result(f: &Finish, l: usize, n: [f32; 3], rho: f64, iterations: u8) -> PixelResult {
     let inliers = f.inliers[l] as usize;
     let den = f64::from(f.den[l]);
     if inliers < 3 || den <= 1e-12 {
@@ -522,6 +413,8 @@ pub struct TileJob<'a> {
     /// (LᵀL)⁻¹Lᵀ rows per light (distant lights only).
     pub pinv: Option<&'a [[f32; 3]]>,
     pub near: Option<&'a NearGeometry<'a>>,
+    /// The one-pass least-squares constants (distant lights, `ls`).
+    pub ls: Option<&'a LsLights>,
     pub clip: u16,
     pub keep_dark: bool,
 }
@@ -1113,6 +1006,8 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Op {
     Ls,
+    /// `ls` in one pass over a whole row segment (needs [`TileJob::ls`]).
+    LsOnePass,
     /// Robust, phase 1 (and phase 2 for every packed block that fills).
     Robust,
     /// Robust, phase 2: reweight every queued pixel (once per row).
@@ -1133,6 +1028,10 @@ fn run_generic<const FMA: bool>(
 ) {
     match op {
         Op::Ls => ls_tile::<FMA>(job, t, i0, n, want, &mut out[slot0..]),
+        Op::LsOnePass => match job.ls {
+            Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, i0, n, want, &mut out[slot0..]),
+            None => ls_tile::<FMA>(job, t, i0, n, want, &mut out[slot0..]),
+        },
         Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, pack, out),
         Op::Flush => irls_lanes::<FMA>(pack, out),
     }

@@ -7,6 +7,7 @@ use rayon::prelude::*;
 
 use super::block::{self, LaneTile, Op, Packed, TileJob, TILE_PX};
 use super::lights::{DirSoa, LightRows};
+use super::ls_lanes::LsLights;
 use super::pixel::{self, PixelResult, Scratch};
 use super::tile::{NearGeometry, Tile};
 use super::Method;
@@ -116,11 +117,16 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
         None => pseudo_inverse(&pass.rows.dir).map(|p| (0..k).map(|j| [p.x[j], p.y[j], p.z[j]]).collect()),
         Some(_) => None,
     };
+    let ls = match (pass.method, &pinv) {
+        (Method::Ls, Some(p)) => Some(LsLights::new(pass.rows, p)),
+        _ => None,
+    };
     let job = TileJob {
         stack,
         rows: pass.rows,
         pinv: pinv.as_deref(),
         near: pass.near.as_ref(),
+        ls: ls.as_ref(),
         clip,
         keep_dark: pass.mask.is_some(),
     };
@@ -151,7 +157,10 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                     want[col] = pass.mask.is_none_or(|m| m.data[row * w + col]) && !pass.excluded(col, row);
                 }
                 res.fill(PixelResult::masked());
-                for c0 in (0..w).step_by(TILE_PX) {
+                if job.ls.is_some() {
+                    block::dispatch(Op::LsOnePass, portable, &job, tile, row * w, w, want, 0, pack, res);
+                }
+                for c0 in (0..w).step_by(TILE_PX).filter(|_| job.ls.is_none()) {
                     let n = TILE_PX.min(w - c0);
                     let wt = &want[c0..c0 + n];
                     if !wt.iter().any(|&v| v) {

@@ -1,0 +1,232 @@
+//! Eight pixels in the lanes of one vector: the type every lane-wise solver is written
+//! in. Each operation is a fixed 8-element loop that the compiler turns into one vector
+//! instruction (one AVX2 register, or two SSE ones), so kernels read as scalar formulas
+//! on whole lanes and stay free of `unsafe` intrinsics.
+
+/// Pixels per lane block: eight f32 fill one AVX2 register.
+pub const L: usize = 8;
+
+pub type V = [f32; L];
+pub const Z: V = [0.0; L];
+
+/// Eight f32 lanes. Every operation is a fixed 8-element loop the compiler turns into one
+/// vector instruction (one AVX2 register, or two SSE ones), so the kernels below read
+/// as scalar formulas on whole lanes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct F8(pub V);
+
+impl F8 {
+    #[inline(always)]
+    pub fn splat(v: f32) -> Self {
+        Self([v; L])
+    }
+    #[inline(always)]
+    pub fn zip(self, o: Self, f: impl Fn(f32, f32) -> f32) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = f(self.0[l], o.0[l]);
+        }
+        Self(r)
+    }
+    /// `self * b + c`, fused when `FMA`.
+    #[inline(always)]
+    pub fn mad<const FMA: bool>(self, b: Self, c: Self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = mad::<FMA>(self.0[l], b.0[l], c.0[l]);
+        }
+        Self(r)
+    }
+    #[inline(always)]
+    pub fn max(self, o: Self) -> Self {
+        self.zip(o, |a, b| if a > b { a } else { b })
+    }
+    #[inline(always)]
+    pub fn min(self, o: Self) -> Self {
+        self.zip(o, |a, b| if a < b { a } else { b })
+    }
+    #[inline(always)]
+    pub fn abs(self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = self.0[l].abs();
+        }
+        Self(r)
+    }
+    /// Lane-wise `if self > o { a } else { b }`.
+    #[inline(always)]
+    pub fn gt_select(self, o: Self, a: Self, b: Self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = if self.0[l] > o.0[l] { a.0[l] } else { b.0[l] };
+        }
+        Self(r)
+    }
+    /// Lane-wise `if self >= o { a } else { b }`.
+    #[inline(always)]
+    pub fn ge_select(self, o: Self, a: Self, b: Self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = if self.0[l] >= o.0[l] { a.0[l] } else { b.0[l] };
+        }
+        Self(r)
+    }
+}
+
+impl std::ops::Add for F8 {
+    type Output = Self;
+    #[inline(always)]
+    fn add(self, o: Self) -> Self {
+        self.zip(o, |a, b| a + b)
+    }
+}
+
+impl std::ops::Sub for F8 {
+    type Output = Self;
+    #[inline(always)]
+    fn sub(self, o: Self) -> Self {
+        self.zip(o, |a, b| a - b)
+    }
+}
+
+impl std::ops::Mul for F8 {
+    type Output = Self;
+    #[inline(always)]
+    fn mul(self, o: Self) -> Self {
+        self.zip(o, |a, b| a * b)
+    }
+}
+
+/// `x·a + y·b + z·c` lane-wise.
+#[inline(always)]
+pub fn dot3<const FMA: bool>(a: [F8; 3], x: F8, y: F8, z: F8) -> F8 {
+    a[2].mad::<FMA>(z, a[1].mad::<FMA>(y, a[0] * x))
+}
+
+pub const ZF: F8 = F8(Z);
+pub const ONE: F8 = F8([1.0; L]);
+
+#[inline(always)]
+pub fn mad<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+
+/// Eight pixels of one frame as three lanes of f32 samples (R, G, B): `src` holds the
+/// pixels' interleaved samples (`channels` per pixel, 1 or 3), `lanes` of them real and
+/// the rest read as zero. `SIMD` (the AVX2 kernels) de-interleaves a full block of RGB
+/// with blends and byte shuffles; the compiler's own code for it inserts one sample at a
+/// time, which costs more than the whole solve around it.
+#[inline(always)]
+pub fn load_rgb<const SIMD: bool>(src: &[u16], channels: usize, lanes: usize) -> [F8; 3] {
+    if channels == 3 {
+        let mut pad = [0u16; 3 * L];
+        let s: &[u16; 3 * L] = match src.get(..3 * L).filter(|_| lanes == L) {
+            Some(s) => s.try_into().expect("3L samples"),
+            None => {
+                pad[..3 * lanes].copy_from_slice(&src[..3 * lanes]);
+                &pad
+            }
+        };
+        #[cfg(target_arch = "x86_64")]
+        if SIMD {
+            return deinterleave_avx2(s);
+        }
+        let mut out = [Z; 3];
+        for l in 0..L {
+            out[0][l] = f32::from(s[3 * l]);
+            out[1][l] = f32::from(s[3 * l + 1]);
+            out[2][l] = f32::from(s[3 * l + 2]);
+        }
+        out.map(F8)
+    } else {
+        let mut g = Z;
+        for (o, &v) in g.iter_mut().zip(&src[..lanes]) {
+            *o = f32::from(v);
+        }
+        [F8(g); 3]
+    }
+}
+
+/// Byte-shuffle masks that put channel `c`'s eight samples in order once the three
+/// 8-sample registers are blended so that sample `l` of channel `c` sits in the word
+/// `(3l + c) mod 8` (every word holds exactly one of them).
+#[cfg(target_arch = "x86_64")]
+const fn order_mask(c: usize) -> [u8; 16] {
+    let mut m = [0u8; 16];
+    let mut l = 0;
+    while l < L {
+        let word = ((3 * l + c) % L) as u8;
+        m[2 * l] = 2 * word;
+        m[2 * l + 1] = 2 * word + 1;
+        l += 1;
+    }
+    m
+}
+
+/// Words of register `r` (0, 1, 2: samples 0–7, 8–15, 16–23) that hold channel `c`, as
+/// a blend mask.
+#[cfg(target_arch = "x86_64")]
+const fn blend_mask(c: usize, r: usize) -> i32 {
+    let mut m = 0;
+    let mut l = 0;
+    while l < L {
+        let i = 3 * l + c;
+        if i / L == r {
+            m |= 1 << (i % L);
+        }
+        l += 1;
+    }
+    m
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(unsafe_code)]
+fn deinterleave_avx2(s: &[u16; 3 * L]) -> [F8; 3] {
+    use std::arch::x86_64::*;
+    let mut out = [Z; 3];
+    // SAFETY: only the AVX2 kernels (`SIMD`, compiled inside `block::run_avx2`, which
+    // runs after a run-time AVX2 + FMA check) get here, and AVX2 implies SSSE3 and
+    // SSE4.1. The three loads read exactly the 48 bytes of `s`, the stores exactly the
+    // 32 bytes of each `out[c]`; unaligned loads and stores are used throughout.
+    unsafe {
+        let p = s.as_ptr().cast::<__m128i>();
+        let r = [_mm_loadu_si128(p), _mm_loadu_si128(p.add(1)), _mm_loadu_si128(p.add(2))];
+        macro_rules! channel {
+            ($c:literal) => {{
+                let m = order_mask($c);
+                let mask = _mm_loadu_si128(m.as_ptr().cast::<__m128i>());
+                let x = _mm_blend_epi16::<{ blend_mask($c, 1) }>(r[0], r[1]);
+                let x = _mm_blend_epi16::<{ blend_mask($c, 2) }>(x, r[2]);
+                let x = _mm_shuffle_epi8(x, mask);
+                let f = _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(x));
+                _mm256_storeu_ps(out[$c].as_mut_ptr(), f);
+            }};
+        }
+        channel!(0);
+        channel!(1);
+        channel!(2);
+    }
+    out.map(F8)
+}
+
+/// Ask for the cache line holding `s[at]` ahead of its use (nothing when `at` is past
+/// the end). A solve reads every light's frame at once, dozens of streams that advance
+/// a few dozen bytes per block each: more than the hardware prefetchers follow, so
+/// without this the loads wait on memory.
+#[inline(always)]
+#[allow(unsafe_code)]
+pub fn prefetch(s: &[u16], at: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if at < s.len() {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        // SAFETY: `at` is in bounds, so the pointer is into `s`; a prefetch is a hint
+        // that never faults and reads nothing into the program's state.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(s.as_ptr().add(at).cast::<i8>()) };
+    }
+}
