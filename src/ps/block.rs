@@ -1140,6 +1140,11 @@ mod tests {
                         worst = worst.max(e);
                         sum += e;
                         n += 1;
+                        if method == Method::Ls {
+                            // ls takes its residual from sums (Σg² − bᵀMb), not per sample.
+                            let (a, b) = (lanes.confidence[i], reference.confidence[i]);
+                            assert!((a - b).abs() <= 0.02, "ls confidence {a} vs {b}");
+                        }
                         for c in 0..3 {
                             let (a, b) = (lanes.albedo[i][c], reference.albedo[i][c]);
                             assert!((a - b).abs() <= 1e-3 + 1e-2 * b.abs(), "{method:?} albedo {a} vs {b}");

@@ -184,35 +184,54 @@ const fn blend_mask(c: usize, r: usize) -> i32 {
     m
 }
 
+/// Channel `c`'s eight samples of a 24-sample RGB block, in order, as u16 words.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+fn channel_words(r: [std::arch::x86_64::__m128i; 3], c: usize) -> std::arch::x86_64::__m128i {
+    use std::arch::x86_64::*;
+    const MASKS: [[u8; 16]; 3] = [order_mask(0), order_mask(1), order_mask(2)];
+    // SAFETY: reads the 16 bytes of one `MASKS` row (unaligned load).
+    let mask = unsafe { _mm_loadu_si128(MASKS[c].as_ptr().cast::<__m128i>()) };
+    let x = match c {
+        0 => _mm_blend_epi16::<{ blend_mask(0, 2) }>(_mm_blend_epi16::<{ blend_mask(0, 1) }>(r[0], r[1]), r[2]),
+        1 => _mm_blend_epi16::<{ blend_mask(1, 2) }>(_mm_blend_epi16::<{ blend_mask(1, 1) }>(r[0], r[1]), r[2]),
+        _ => _mm_blend_epi16::<{ blend_mask(2, 2) }>(_mm_blend_epi16::<{ blend_mask(2, 1) }>(r[0], r[1]), r[2]),
+    };
+    _mm_shuffle_epi8(x, mask)
+}
+
+/// A 24-sample RGB block as three vectors of eight f32 (R, G, B).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+pub fn rgb_avx2(s: &[u16; 3 * L]) -> [std::arch::x86_64::__m256; 3] {
+    use std::arch::x86_64::*;
+    let p = s.as_ptr().cast::<__m128i>();
+    // SAFETY: the three unaligned loads read exactly the 48 bytes of `s`.
+    let r = unsafe { [_mm_loadu_si128(p), _mm_loadu_si128(p.add(1)), _mm_loadu_si128(p.add(2))] };
+    [0, 1, 2].map(|c| _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(channel_words(r, c))))
+}
+
+/// [`rgb_avx2`] as lanes.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 #[allow(unsafe_code)]
 fn deinterleave_avx2(s: &[u16; 3 * L]) -> [F8; 3] {
-    use std::arch::x86_64::*;
-    let mut out = [Z; 3];
     // SAFETY: only the AVX2 kernels (`SIMD`, compiled inside `block::run_avx2`, which
-    // runs after a run-time AVX2 + FMA check) get here, and AVX2 implies SSSE3 and
-    // SSE4.1. The three loads read exactly the 48 bytes of `s`, the stores exactly the
-    // 32 bytes of each `out[c]`; unaligned loads and stores are used throughout.
-    unsafe {
-        let p = s.as_ptr().cast::<__m128i>();
-        let r = [_mm_loadu_si128(p), _mm_loadu_si128(p.add(1)), _mm_loadu_si128(p.add(2))];
-        macro_rules! channel {
-            ($c:literal) => {{
-                let m = order_mask($c);
-                let mask = _mm_loadu_si128(m.as_ptr().cast::<__m128i>());
-                let x = _mm_blend_epi16::<{ blend_mask($c, 1) }>(r[0], r[1]);
-                let x = _mm_blend_epi16::<{ blend_mask($c, 2) }>(x, r[2]);
-                let x = _mm_shuffle_epi8(x, mask);
-                let f = _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(x));
-                _mm256_storeu_ps(out[$c].as_mut_ptr(), f);
-            }};
-        }
-        channel!(0);
-        channel!(1);
-        channel!(2);
-    }
-    out.map(F8)
+    // runs after a run-time AVX2 + FMA check) get here.
+    let v = unsafe { rgb_avx2(s) };
+    v.map(|x| F8(to_lanes(x)))
+}
+
+/// An AVX vector as lanes.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(unsafe_code)]
+pub fn to_lanes(x: std::arch::x86_64::__m256) -> V {
+    // SAFETY: `__m256` and `[f32; 8]` have the same size, and every bit pattern is a
+    // valid f32.
+    unsafe { std::mem::transmute::<std::arch::x86_64::__m256, V>(x) }
 }
 
 /// Ask for the cache line holding `s[at]` ahead of its use (nothing when `at` is past

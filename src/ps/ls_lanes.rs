@@ -16,8 +16,7 @@
 //! with one dot product; the others (near the rim) subtract the lights behind them in a
 //! second pass over their samples, which are still in cache.
 
-use super::block::{result, Finish};
-use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, Z, ZF};
+use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::kernel::LUMA;
 use super::lights::LightRows;
 use super::pixel::PixelResult;
@@ -126,6 +125,98 @@ fn sample<const SIMD: bool>(srcs: &[(&[u16], usize)], j: usize, p0: usize, lanes
     load_rgb::<SIMD>(&s[p0 * ch..], ch, lanes)
 }
 
+/// A block's sums of the one-pass solve: b (3), Σ g² (1), A_r, A_g, A_b (3 each).
+type Sums = [V; 13];
+
+/// [`Sums`] of block `p0` (`lanes` real pixels), portable.
+#[inline(always)]
+fn sums<const FMA: bool>(srcs: &[(&[u16], usize)], consts: &[[f32; 15]], p0: usize, lanes: usize) -> Sums {
+    let mut s = [ZF; 13];
+    for (j, c) in consts.iter().enumerate() {
+        let x = sample::<FMA>(srcs, j, p0, lanes);
+        let sp = |i: usize| F8::splat(c[i]);
+        let g = dot3::<FMA>([sp(0), sp(1), sp(2)], x[0], x[1], x[2]).min(ONE);
+        for a in 0..3 {
+            s[a] = sp(3 + a).mad::<FMA>(g, s[a]);
+        }
+        s[3] = g.mad::<FMA>(g, s[3]);
+        for ch in 0..3 {
+            for a in 0..3 {
+                s[4 + 3 * ch + a] = sp(6 + 3 * ch + a).mad::<FMA>(x[ch], s[4 + 3 * ch + a]);
+            }
+        }
+    }
+    s.map(|v| v.0)
+}
+
+/// [`Sums`] of a full RGB block with explicit vectors, stamped out per instruction set.
+/// The thirteen accumulators must stay in registers, or every light waits for the
+/// previous one's store: so they are named vectors (on the lane type the compiler keeps
+/// them on the stack). With AVX-512VL the loop has 32 vector registers and spills
+/// nothing; with AVX2's 16 it spills a few.
+macro_rules! block_sums {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[inline(never)]
+        fn $name(srcs: &[(&[u16], usize)], consts: &[[f32; 15]], p0: usize) -> Sums {
+            use super::lanes::{rgb_avx2, to_lanes};
+            use std::arch::x86_64::*;
+            let z = _mm256_setzero_ps();
+            let one = _mm256_set1_ps(1.0);
+            let (mut b0, mut b1, mut b2, mut g2) = (z, z, z, z);
+            let (mut rx, mut ry, mut rz) = (z, z, z);
+            let (mut gx, mut gy, mut gz) = (z, z, z);
+            let (mut bx, mut by, mut bz) = (z, z, z);
+            for (&(s, _), c) in srcs.iter().zip(consts) {
+                prefetch(s, (p0 + PREFETCH_PX) * 3);
+                // No call may sit in this loop, not even a cold panic: a call clobbers
+                // every vector register. The caller has checked that the block is there.
+                let Some(block) = s.get(p0 * 3..p0 * 3 + 3 * L).and_then(|b| <&[u16; 3 * L]>::try_from(b).ok())
+                else {
+                    continue;
+                };
+                let [xr, xg, xb] = rgb_avx2(block);
+                macro_rules! k {
+                    ($i:literal) => {
+                        _mm256_set1_ps(c[$i])
+                    };
+                }
+                let g = _mm256_fmadd_ps(k!(2), xb, _mm256_fmadd_ps(k!(1), xg, _mm256_mul_ps(k!(0), xr)));
+                let g = _mm256_min_ps(g, one);
+                b0 = _mm256_fmadd_ps(k!(3), g, b0);
+                b1 = _mm256_fmadd_ps(k!(4), g, b1);
+                b2 = _mm256_fmadd_ps(k!(5), g, b2);
+                g2 = _mm256_fmadd_ps(g, g, g2);
+                rx = _mm256_fmadd_ps(k!(6), xr, rx);
+                ry = _mm256_fmadd_ps(k!(7), xr, ry);
+                rz = _mm256_fmadd_ps(k!(8), xr, rz);
+                gx = _mm256_fmadd_ps(k!(9), xg, gx);
+                gy = _mm256_fmadd_ps(k!(10), xg, gy);
+                gz = _mm256_fmadd_ps(k!(11), xg, gz);
+                bx = _mm256_fmadd_ps(k!(12), xb, bx);
+                by = _mm256_fmadd_ps(k!(13), xb, by);
+                bz = _mm256_fmadd_ps(k!(14), xb, bz);
+            }
+            [b0, b1, b2, g2, rx, ry, rz, gx, gy, gz, bx, by, bz].map(to_lanes)
+        }
+    };
+}
+
+block_sums!(sums_avx2, "avx2,fma");
+block_sums!(sums_avx512, "avx2,fma,avx512f,avx512vl");
+
+/// Whether this CPU has AVX-512F and VL (checked once).
+#[cfg(target_arch = "x86_64")]
+fn avx512_available() -> bool {
+    static AVX512: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *AVX512.get_or_init(|| {
+        std::env::var_os("RGBN_NO_AVX512").is_none()
+            && std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+    })
+}
+
 /// Solve pixels `i0 .. i0 + n` (one row segment) into `out[p]` where `want[p]`.
 #[inline(always)]
 pub fn solve<const FMA: bool>(
@@ -147,37 +238,35 @@ pub fn solve<const FMA: bool>(
             (&img.data[i0 * ch..(i0 + n) * ch], ch)
         })
         .collect();
+    let rgb = srcs.iter().all(|&(_, ch)| ch == 3);
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = FMA && avx512_available();
     for p0 in (0..n).step_by(L) {
         let lanes = (n - p0).min(L);
         if !want[p0..p0 + lanes].iter().any(|&v| v) {
             continue;
         }
-        // Thirteen accumulators, named one by one: kept in arrays, the compiler leaves
-        // them on the stack and the loop runs at half speed.
-        let (mut b0, mut b1, mut b2, mut g2) = (ZF, ZF, ZF, ZF);
-        let (mut rx, mut ry, mut rz) = (ZF, ZF, ZF);
-        let (mut gx, mut gy, mut gz) = (ZF, ZF, ZF);
-        let (mut bx, mut by, mut bz) = (ZF, ZF, ZF);
-        for (j, c) in ll.consts.iter().enumerate() {
-            let (s, ch) = srcs[j];
-            prefetch(s, (p0 + PREFETCH_PX) * ch);
-            let [xr, xg, xb] = sample::<FMA>(&srcs, j, p0, lanes);
-            let sp = |i: usize| F8::splat(c[i]);
-            let g = dot3::<FMA>([sp(0), sp(1), sp(2)], xr, xg, xb).min(ONE);
-            b0 = sp(3).mad::<FMA>(g, b0);
-            b1 = sp(4).mad::<FMA>(g, b1);
-            b2 = sp(5).mad::<FMA>(g, b2);
-            g2 = g.mad::<FMA>(g, g2);
-            rx = sp(6).mad::<FMA>(xr, rx);
-            ry = sp(7).mad::<FMA>(xr, ry);
-            rz = sp(8).mad::<FMA>(xr, rz);
-            gx = sp(9).mad::<FMA>(xg, gx);
-            gy = sp(10).mad::<FMA>(xg, gy);
-            gz = sp(11).mad::<FMA>(xg, gz);
-            bx = sp(12).mad::<FMA>(xb, bx);
-            by = sp(13).mad::<FMA>(xb, by);
-            bz = sp(14).mad::<FMA>(xb, bz);
+        let [b0, b1, b2, g2, rx, ry, rz, gx, gy, gz, bx, by, bz] = if FMA && lanes == L && rgb {
+            #[cfg(target_arch = "x86_64")]
+            {
+                // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2`, which
+                // runs after a run-time AVX2 + FMA check.
+                // `sums_avx512` only where the CPU has AVX-512F and VL (checked above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    if avx512 {
+                        sums_avx512(&srcs, &ll.consts, p0)
+                    } else {
+                        sums_avx2(&srcs, &ll.consts, p0)
+                    }
+                }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            sums::<FMA>(&srcs, &ll.consts, p0, lanes)
+        } else {
+            sums::<FMA>(&srcs, &ll.consts, p0, lanes)
         }
+        .map(F8);
         let pb = [b0, b1, b2];
         let acc = [[rx, ry, rz], [gx, gy, gz], [bx, by, bz]];
         // The unit normal per lane; a lane with no light on it (Σ g² = 0) or no normal
@@ -206,6 +295,10 @@ pub fn solve<const FMA: bool>(
             for j in 0..k {
                 let d = ll.dir[j].map(F8::splat);
                 let behind = dot3::<FMA>(nv, d[0], d[1], d[2]).min(ZF);
+                // Only a light behind some lane's surface needs its samples again.
+                if !(0..lanes).any(|l| ok[l] && behind.0[l] < 0.0) {
+                    continue;
+                }
                 den = (ZF - behind).mad::<FMA>(behind, den);
                 let x = sample::<FMA>(&srcs, j, p0, lanes);
                 for ch in 0..3 {
@@ -214,20 +307,30 @@ pub fn solve<const FMA: bool>(
                 }
             }
         }
-        let f = Finish {
-            num: num.map(|v| v.0),
-            den: den.0,
-            wsum: [k as f32; L],
-            res2: res2.0,
-            inliers: [k as f32; L],
-        };
+        // The finish of `block::result`, lane-wise: albedo, and confidence from the
+        // relative rms residual (every light is an inlier of `ls`).
+        let inv_den = F8(den.0.map(|d| if d > 1e-12 { 1.0 / d } else { 0.0 }));
+        let albedo = num.map(|v| (v * inv_den).max(ZF));
+        let coverage = (k as f32 / 6.0).min(1.0);
+        let inv_k = 1.0 / k as f32;
+        let mut conf = Z;
+        for l in 0..L {
+            let rel_rms = (res2.0[l] * inv_k).sqrt() * inv_rho[l];
+            conf[l] = (1.0 - rel_rms * 5.0).clamp(0.0, 1.0) * coverage;
+        }
+        let inliers = k.min(usize::from(u16::MAX)) as u16;
         for l in 0..lanes {
             if !want[p0 + l] {
                 continue;
             }
-            out[p0 + l] = if ok[l] {
-                let nl: [f32; 3] = [nv[0].0[l], nv[1].0[l], nv[2].0[l]];
-                result(&f, l, nl, f64::from(rho[l]), 0)
+            out[p0 + l] = if ok[l] && den.0[l] > 1e-12 && k >= 3 {
+                PixelResult {
+                    normal: Some([nv[0].0[l], nv[1].0[l], nv[2].0[l]]),
+                    albedo: [albedo[0].0[l], albedo[1].0[l], albedo[2].0[l]],
+                    confidence: conf[l],
+                    inliers,
+                    iterations: 0,
+                }
             } else {
                 PixelResult::masked()
             };
