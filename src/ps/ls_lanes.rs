@@ -203,7 +203,54 @@ macro_rules! block_sums {
     };
 }
 
+/// The lights behind some lane's surface (n·l < 0), taken out of the albedo sums:
+/// returns the corrections to `[num_r, num_g, num_b, den]`. `live` has bit `l` set for
+/// the lanes to consider. A light in front of every lane costs a dot product and a
+/// mask test; only the others read their samples again.
+macro_rules! behind_lights {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[inline(never)]
+        fn $name(srcs: &[(&[u16], usize)], ll: &LsLights, p0: usize, nv: [V; 3], live: i32) -> [V; 4] {
+            use super::lanes::{rgb_avx2, to_lanes};
+            use std::arch::x86_64::*;
+            let z = _mm256_setzero_ps();
+            // SAFETY: each unaligned load reads the 32 bytes of one `[f32; 8]`.
+            #[allow(unsafe_code)]
+            let [nx, ny, nz] = nv.map(|v| unsafe { _mm256_loadu_ps(v.as_ptr()) });
+            let (mut cr, mut cg, mut cb, mut cd) = (z, z, z, z);
+            for (j, (d, inv)) in ll.dir.iter().zip(&ll.inv).enumerate() {
+                let dot = _mm256_fmadd_ps(
+                    _mm256_set1_ps(d[2]),
+                    nz,
+                    _mm256_fmadd_ps(_mm256_set1_ps(d[1]), ny, _mm256_mul_ps(_mm256_set1_ps(d[0]), nx)),
+                );
+                let behind = _mm256_min_ps(dot, z);
+                if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(behind, z)) & live == 0 {
+                    continue;
+                }
+                let Some(block) = srcs
+                    .get(j)
+                    .and_then(|&(s, _)| s.get(p0 * 3..p0 * 3 + 3 * L))
+                    .and_then(|b| <&[u16; 3 * L]>::try_from(b).ok())
+                else {
+                    continue;
+                };
+                let [xr, xg, xb] = rgb_avx2(block);
+                cd = _mm256_fmadd_ps(behind, behind, cd);
+                cr = _mm256_fmadd_ps(behind, _mm256_mul_ps(xr, _mm256_set1_ps(inv[0])), cr);
+                cg = _mm256_fmadd_ps(behind, _mm256_mul_ps(xg, _mm256_set1_ps(inv[1])), cg);
+                cb = _mm256_fmadd_ps(behind, _mm256_mul_ps(xb, _mm256_set1_ps(inv[2])), cb);
+            }
+            [cr, cg, cb, cd].map(to_lanes)
+        }
+    };
+}
+
 block_sums!(sums_avx2, "avx2,fma");
+behind_lights!(behind_avx2, "avx2,fma");
+behind_lights!(behind_avx512, "avx2,fma,avx512f,avx512vl");
 block_sums!(sums_avx512, "avx2,fma,avx512f,avx512vl");
 
 /// Whether this CPU has AVX-512F and VL (checked once).
@@ -215,6 +262,31 @@ fn avx512_available() -> bool {
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
     })
+}
+
+/// [`behind_avx2`] on the lane type, for partial blocks and the portable kernels.
+#[inline(always)]
+fn behind_portable<const FMA: bool>(
+    srcs: &[(&[u16], usize)],
+    ll: &LsLights,
+    p0: usize,
+    lanes: usize,
+    nv: [F8; 3],
+) -> [F8; 4] {
+    let mut c = [ZF; 4];
+    for (j, (d, inv)) in ll.dir.iter().zip(&ll.inv).enumerate() {
+        let d = d.map(F8::splat);
+        let behind = dot3::<FMA>(nv, d[0], d[1], d[2]).min(ZF);
+        if behind.0.iter().all(|&b| b >= 0.0) {
+            continue;
+        }
+        let x = sample::<FMA>(srcs, j, p0, lanes);
+        c[3] = behind.mad::<FMA>(behind, c[3]);
+        for ch in 0..3 {
+            c[ch] = behind.mad::<FMA>(x[ch] * F8::splat(inv[ch]), c[ch]);
+        }
+    }
+    c
 }
 
 /// Solve pixels `i0 .. i0 + n` (one row segment) into `out[p]` where `want[p]`.
@@ -291,21 +363,29 @@ pub fn solve<const FMA: bool>(
         // Lanes whose normal may face away from some light: take those lights out of
         // the albedo sums.
         let facing = dot3::<FMA>(ll.axis.map(F8::splat), nv[0], nv[1], nv[2]);
-        if (0..lanes).any(|l| ok[l] && facing.0[l] < ll.min_cos) {
-            for j in 0..k {
-                let d = ll.dir[j].map(F8::splat);
-                let behind = dot3::<FMA>(nv, d[0], d[1], d[2]).min(ZF);
-                // Only a light behind some lane's surface needs its samples again.
-                if !(0..lanes).any(|l| ok[l] && behind.0[l] < 0.0) {
-                    continue;
-                }
-                den = (ZF - behind).mad::<FMA>(behind, den);
-                let x = sample::<FMA>(&srcs, j, p0, lanes);
-                for ch in 0..3 {
-                    let xt = x[ch] * F8::splat(ll.inv[j][ch]);
-                    num[ch] = (ZF - behind).mad::<FMA>(xt, num[ch]);
+        let live = (0..lanes).filter(|&l| ok[l] && facing.0[l] < ll.min_cos).fold(0i32, |m, l| m | 1 << l);
+        if live != 0 {
+            let mut fix = None;
+            #[cfg(target_arch = "x86_64")]
+            if FMA && lanes == L && rgb {
+                let nvv = nv.map(|v| v.0);
+                // SAFETY: as for the block sums above.
+                #[allow(unsafe_code)]
+                unsafe {
+                    fix = Some(if avx512 {
+                        behind_avx512(&srcs, ll, p0, nvv, live)
+                    } else {
+                        behind_avx2(&srcs, ll, p0, nvv, live)
+                    });
                 }
             }
+            let [cr, cg, cb, cd] = match fix {
+                Some(f) => f.map(F8),
+                None => behind_portable::<FMA>(&srcs, ll, p0, lanes, nv),
+            };
+            // The corrections are Σ b·x̃ and Σ b² over the lights behind (b = n·l < 0).
+            den = den - cd;
+            num = [num[0] - cr, num[1] - cg, num[2] - cb];
         }
         // The finish of `block::result`, lane-wise: albedo, and confidence from the
         // relative rms residual (every light is an inlier of `ls`).
