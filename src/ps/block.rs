@@ -19,7 +19,7 @@
 //! run-time CPU check.
 
 use super::kernel::LUMA;
-use super::lanes::{dot3, F8, L, ONE, V, Z, ZF};
+use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::pixel::{
@@ -151,7 +151,6 @@ fn gather<const FMA: bool>(
     let mut proj = [[ZF; 3]; BLOCKS];
     let mut gmax = [ZF; BLOCKS];
     let mut nus = [ZF; BLOCKS];
-    let mut x16 = [[0u16; TILE_PX]; 3];
     for (j, &f) in rows.frame.iter().enumerate() {
         let img = &stack.frames[f].image;
         let inv = rows.inv_rgb[j];
@@ -159,34 +158,12 @@ fn gather<const FMA: bool>(
         let lw = [0, 1, 2].map(|c| F8::splat(LUMA[c] * inv[c]));
         let ch = img.channels;
         let src = &img.data[i0 * ch..(i0 + n) * ch];
-        // De-interleave into u16 planes first (a plain strided copy), then convert and
-        // scale whole lanes: kept apart, the conversion stays vectorised.
-        if n % L != 0 {
-            for c in 0..3 {
-                x16[c][n..nb * L].fill(0);
-            }
-        }
-        if ch == 3 {
-            for (p, px) in src.chunks_exact(3).enumerate() {
-                x16[0][p] = px[0];
-                x16[1][p] = px[1];
-                x16[2][p] = px[2];
-            }
-        } else {
-            x16[0][..n].copy_from_slice(src);
-            x16[1][..n].copy_from_slice(src);
-            x16[2][..n].copy_from_slice(src);
-        }
         for b in 0..nb {
             let o = b * k + j;
-            let mut x = [Z; 3];
-            for c in 0..3 {
-                let s16: &[u16; L] = x16[c][b * L..(b + 1) * L].try_into().expect("block");
-                for l in 0..L {
-                    x[c][l] = f32::from(s16[l]);
-                }
-            }
-            let x = x.map(F8);
+            let lanes = (n - b * L).min(L);
+            // The same block of the next tile, so that its lines are in by then.
+            prefetch(&img.data, (i0 + TILE_PX + b * L) * ch);
+            let x = load_rgb::<FMA>(&src[b * L * ch..], ch, lanes);
             t.rgb[0][o] = (x[0] * iv[0]).0;
             t.rgb[1][o] = (x[1] * iv[1]).0;
             t.rgb[2][o] = (x[2] * iv[2]).0;
