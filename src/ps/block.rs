@@ -1035,6 +1035,28 @@ unsafe fn run_avx2(
     run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
 }
 
+/// The generic kernels compiled with AVX-512F and VL as well: still eight lanes, but 32
+/// vector registers instead of 16, so the passes over the lights spill less.
+///
+/// # Safety
+/// The CPU must support AVX2, FMA, AVX-512F and AVX-512VL.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
+#[allow(unsafe_code)]
+unsafe fn run_avx512(
+    op: Op,
+    job: &TileJob<'_>,
+    t: &mut LaneTile,
+    i0: usize,
+    n: usize,
+    want: &[bool],
+    slot0: usize,
+    pack: &mut Packed,
+    out: &mut [PixelResult],
+) {
+    run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
+}
+
 /// Whether the AVX2 + FMA kernels run on this CPU (`RGBN_PORTABLE=1` forces the portable
 /// ones, for comparison).
 pub fn avx2_available() -> bool {
@@ -1069,6 +1091,13 @@ pub fn dispatch(
     pack: &mut Packed,
     out: &mut [PixelResult],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if !portable && avx2_available() && super::lanes::avx512_available() {
+        // SAFETY: `run_avx512` needs AVX2, FMA, AVX-512F and VL, all checked at run time
+        // by `avx2_available` and `avx512_available` (is_x86_feature_detected).
+        unsafe { run_avx512(op, job, t, i0, n, want, slot0, pack, out) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if !portable && avx2_available() {
         // SAFETY: `run_avx2` only needs the CPU to support AVX2 and FMA, which

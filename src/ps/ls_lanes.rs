@@ -253,17 +253,6 @@ behind_lights!(behind_avx2, "avx2,fma");
 behind_lights!(behind_avx512, "avx2,fma,avx512f,avx512vl");
 block_sums!(sums_avx512, "avx2,fma,avx512f,avx512vl");
 
-/// Whether this CPU has AVX-512F and VL (checked once).
-#[cfg(target_arch = "x86_64")]
-fn avx512_available() -> bool {
-    static AVX512: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *AVX512.get_or_init(|| {
-        std::env::var_os("RGBN_NO_AVX512").is_none()
-            && std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-    })
-}
-
 /// [`behind_avx2`] on the lane type, for partial blocks and the portable kernels.
 #[inline(always)]
 fn behind_portable<const FMA: bool>(
@@ -312,7 +301,7 @@ pub fn solve<const FMA: bool>(
         .collect();
     let rgb = srcs.iter().all(|&(_, ch)| ch == 3);
     #[cfg(target_arch = "x86_64")]
-    let avx512 = FMA && avx512_available();
+    let avx512 = FMA && super::lanes::avx512_available();
     for p0 in (0..n).step_by(L) {
         let lanes = (n - p0).min(L);
         if !want[p0..p0 + lanes].iter().any(|&v| v) {
