@@ -57,7 +57,7 @@ impl Camera for SimCamera {
 
     fn grab(&mut self, not_before_us: u64) -> Result<Grab> {
         self.sequence += 1;
-        if self.fail_every > 0 && self.sequence % self.fail_every == 0 {
+        if self.fail_every > 0 && self.sequence.is_multiple_of(self.fail_every) {
             return Err(Error::device(
                 DeviceErrorKind::Timeout,
                 format!("simulated timeout on frame {}", self.sequence),

@@ -115,7 +115,6 @@ pub fn mad<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     }
 }
 
-
 /// Eight pixels of one frame as three lanes of f32 samples (R, G, B): `src` holds the
 /// pixels' interleaved samples (`channels` per pixel, 1 or 3), `lanes` of them real and
 /// the rest read as zero. `SIMD` (the AVX2 kernels) de-interleaves a full block of RGB
@@ -202,6 +201,9 @@ fn channel_words(r: [std::arch::x86_64::__m128i; 3], c: usize) -> std::arch::x86
 }
 
 /// A 24-sample RGB block as three vectors of eight f32 (R, G, B).
+///
+/// # Safety
+/// Callers outside AVX2 code must have checked that the CPU has AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[allow(unsafe_code)]
@@ -234,19 +236,22 @@ pub fn to_lanes(x: std::arch::x86_64::__m256) -> V {
     unsafe { std::mem::transmute::<std::arch::x86_64::__m256, V>(x) }
 }
 
-/// Ask for the cache line holding `s[at]` ahead of its use (nothing when `at` is past
-/// the end). A solve reads every light's frame at once, dozens of streams that advance
-/// a few dozen bytes per block each: more than the hardware prefetchers follow, so
-/// without this the loads wait on memory.
+/// Ask for the cache line holding `s[at]` ahead of its use (`at` may be past the end:
+/// the hint is then wasted, never wrong). A solve reads every light's frame at once,
+/// dozens of streams that advance a few dozen bytes per block each: more than the
+/// hardware prefetchers follow, so without this the loads wait on memory.
 #[inline(always)]
 #[allow(unsafe_code)]
 pub fn prefetch(s: &[u16], at: usize) {
     #[cfg(target_arch = "x86_64")]
-    if at < s.len() {
+    {
         use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        // SAFETY: `at` is in bounds, so the pointer is into `s`; a prefetch is a hint
-        // that never faults and reads nothing into the program's state.
-        unsafe { _mm_prefetch::<_MM_HINT_T0>(s.as_ptr().add(at).cast::<i8>()) };
+        // The address is only computed (wrapping, no dereference), so no bounds check
+        // and no branch are needed in the hot loops.
+        let p = s.as_ptr().wrapping_add(at).cast::<i8>();
+        // SAFETY: a prefetch is a hint: it never faults, whatever the address, and
+        // reads nothing into the program's state.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(p) };
     }
 }
 
@@ -260,4 +265,3 @@ pub fn avx512_available() -> bool {
             && std::arch::is_x86_feature_detected!("avx512vl")
     })
 }
-

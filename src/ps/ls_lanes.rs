@@ -16,8 +16,8 @@
 //! with one dot product; the others (near the rim) subtract the lights behind them in a
 //! second pass over their samples, which are still in cache.
 
-use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::kernel::LUMA;
+use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::pixel::PixelResult;
 use crate::stack::Stack;
@@ -352,7 +352,9 @@ pub fn solve<const FMA: bool>(
         // Lanes whose normal may face away from some light: take those lights out of
         // the albedo sums.
         let facing = dot3::<FMA>(ll.axis.map(F8::splat), nv[0], nv[1], nv[2]);
-        let live = (0..lanes).filter(|&l| ok[l] && facing.0[l] < ll.min_cos).fold(0i32, |m, l| m | 1 << l);
+        let live = (0..lanes)
+            .filter(|&l| ok[l] && facing.0[l] < ll.min_cos)
+            .fold(0i32, |m, l| m | 1 << l);
         if live != 0 {
             let mut fix = None;
             #[cfg(target_arch = "x86_64")]
