@@ -3,6 +3,8 @@
 //! edges, depth-edge F1 and occluder direction, near lights beating directional ones,
 //! and `ls` being exactly the DiLiGenT baseline arithmetic.
 
+mod common;
+
 use rgbn::calib::Lights;
 use rgbn::geom;
 use rgbn::ps::{self, edge_eval, edges, Method, NearMode, SolveOptions};
@@ -128,4 +130,42 @@ fn ls_is_the_diligent_baseline_arithmetic() {
         }
     }
     assert!(worst < 0.01, "worst {worst}°");
+}
+
+/// Every kernel build this CPU can run (AVX-512VL, AVX2 only, portable) gives the same
+/// normals through the real binary: the environment switches reach kernels that the
+/// default run on this machine would never take.
+#[test]
+fn every_kernel_build_gives_the_same_normals() {
+    let args = [
+        "bench", "solve", "--width", "203", "--height", "61", "--lights", "20", "--repeat", "1",
+    ];
+    let run = |env: &[(&str, &str)]| {
+        let mut a: Vec<&str> = args.to_vec();
+        a.push("--json");
+        let mut cmd = common::rgbn();
+        cmd.args(&a);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let out = cmd.output().expect("run rgbn");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+        (
+            v["ls_normal_mae_deg"].as_f64().unwrap(),
+            v["robust_normal_mae_deg"].as_f64().unwrap(),
+        )
+    };
+    let best = run(&[]);
+    for env in [[("RGBN_NO_AVX512", "1")], [("RGBN_PORTABLE", "1")]] {
+        let other = run(&env);
+        eprintln!("default {best:?}, {env:?} {other:?}");
+        assert!((best.0 - other.0).abs() < 1e-3, "ls {best:?} vs {other:?} with {env:?}");
+        assert!(
+            (best.1 - other.1).abs() < 1e-2,
+            "robust {best:?} vs {other:?} with {env:?}"
+        );
+    }
+    // The errors are the solvers' own (a synthetic scene with shadows and speculars).
+    assert!(best.1 < best.0, "robust {} should beat ls {}", best.1, best.0);
 }
