@@ -612,12 +612,14 @@ fn robust_tile<const FMA: bool>(
         let r = t.range(blk);
         // Pass 1: the first fit over every usable sample: the projection from the gather
         // where nothing is clipped (the common case), else the normal equations.
+        let all_usable = job.pinv.is_some() && (0..L).all(|l| !live[l] || t.nusable[blk][l] >= k as f32);
+        let projected = || -> [Option<Vec3>; L] {
+            let pr = t.proj[blk];
+            std::array::from_fn(|l| Some(pr.map(|v| f64::from(v[l]))))
+        };
         let floor = {
-            let all_usable = job.pinv.is_some() && (0..L).all(|l| !live[l] || t.nusable[blk][l] >= k as f32);
             let (sol, cnt) = if all_usable {
-                let pr = t.proj[blk];
-                let sol: [Option<Vec3>; L] = std::array::from_fn(|l| Some(pr.map(|v| f64::from(v[l]))));
-                (sol, [k as f32; L])
+                (projected(), [k as f32; L])
             } else {
                 let d = t.dirs(blk);
                 let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.usable[r.clone()]);
@@ -643,18 +645,25 @@ fn robust_tile<const FMA: bool>(
             floor
         };
         // Pass 2: base weights (usable and above the shadow floor) and their fit.
+        // Where every live lane keeps every sample (nothing clipped, nothing under the
+        // floor) the base fit is the all-lights fit of pass 1, already in hand.
         let fl = F8(floor);
-        let mut acc = NormalEq::new();
-        let d = dirs_of(&t.dir, t.near, k, blk);
-        let (grey, usable, base) = (&t.grey[r.clone()], &t.usable[r.clone()], &mut t.base[r.clone()]);
-        for j in 0..k {
-            let gv = F8(grey[j]);
-            let bw = gv.gt_select(fl, F8(usable[j]), ZF);
-            base[j] = bw.0;
-            acc.add::<FMA>(F8(d[0][j]), F8(d[1][j]), F8(d[2][j]), gv, bw);
+        let mut kept = ONE;
+        {
+            let (grey, usable, base) = (&t.grey[r.clone()], &t.usable[r.clone()], &mut t.base[r.clone()]);
+            for j in 0..k {
+                let bw = F8(grey[j]).gt_select(fl, F8(usable[j]), ZF);
+                base[j] = bw.0;
+                kept = kept.min(bw);
+            }
         }
-        let (a, bv, cnt) = acc.out();
-        let sol = solve_all(&a, &bv);
+        let (sol, cnt) = if all_usable && (0..L).all(|l| !live[l] || kept.0[l] >= 1.0) {
+            (projected(), [k as f32; L])
+        } else {
+            let d = dirs_of(&t.dir, t.near, k, blk);
+            let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.base[r.clone()]);
+            (solve_all(&a, &bv), cnt)
+        };
         let d = t.dirs(blk);
         let g = &t.grey[r.clone()];
         let base = &t.base[r.clone()];
