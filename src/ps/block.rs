@@ -1023,48 +1023,47 @@ fn run_generic<const FMA: bool>(
     }
 }
 
-/// The generic kernels compiled for AVX2 + FMA.
-///
-/// # Safety
-/// The CPU must support AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[allow(unsafe_code)]
-unsafe fn run_avx2(
-    op: Op,
-    job: &TileJob<'_>,
-    t: &mut LaneTile,
-    i0: usize,
-    n: usize,
-    want: &[bool],
-    slot0: usize,
-    pack: &mut Packed,
-    out: &mut [PixelResult],
-) {
-    run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
+/// One build of the generic kernels for a set of CPU features.
+macro_rules! kernel_build {
+    ($(#[$doc:meta])* $name:ident, $features:literal) => {
+        $(#[$doc])*
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[allow(unsafe_code)]
+        unsafe fn $name(
+            op: Op,
+            job: &TileJob<'_>,
+            t: &mut LaneTile,
+            i0: usize,
+            n: usize,
+            want: &[bool],
+            slot0: usize,
+            pack: &mut Packed,
+            out: &mut [PixelResult],
+        ) {
+            run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
+        }
+    };
 }
 
-/// The generic kernels compiled with AVX-512F and VL as well: still eight lanes, but 32
-/// vector registers instead of 16, so the passes over the lights spill less.
-///
-/// # Safety
-/// The CPU must support AVX2, FMA, AVX-512F and AVX-512VL.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,avx512f,avx512vl")]
-#[allow(unsafe_code)]
-unsafe fn run_avx512(
-    op: Op,
-    job: &TileJob<'_>,
-    t: &mut LaneTile,
-    i0: usize,
-    n: usize,
-    want: &[bool],
-    slot0: usize,
-    pack: &mut Packed,
-    out: &mut [PixelResult],
-) {
-    run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
-}
+kernel_build!(
+    /// The generic kernels compiled for AVX2 + FMA.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    run_avx2,
+    "avx2,fma"
+);
+
+kernel_build!(
+    /// The generic kernels compiled with AVX-512F and VL as well: still eight lanes, but
+    /// 32 vector registers instead of 16, so the passes over the lights spill less.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2, FMA, AVX-512F and AVX-512VL.
+    run_avx512,
+    "avx2,fma,avx512f,avx512vl"
+);
 
 /// Whether the AVX2 + FMA kernels run on this CPU (`RGBN_PORTABLE=1` forces the portable
 /// ones, for comparison).
