@@ -10,9 +10,10 @@
 
 use rayon::prelude::*;
 
-use super::filter::{mask_plane, smooth_normals};
+use super::counting_sort::bucket_by;
+use super::filter::{gradient_of_normal, normal_of_gradient, NZ_MIN};
 use super::lab::lab_from_linear_rgb;
-use super::plane::{smooth_weighted, Plane};
+use super::plane::gaussian_taps;
 use super::Rgbn;
 
 /// Label of pixels outside the mask.
@@ -54,137 +55,260 @@ pub struct Segmentation {
     pub sizes: Vec<usize>,
 }
 
-struct Dsu {
+/// Width of one bucket of the counting sort, in weight units (one ΔE at
+/// `colour_weight` 1). Buckets only split the sort: edges are then sorted by their exact
+/// weight inside each bucket. Merging on quantised weights is not an option: a large
+/// component's threshold exceeds its last merged weight by only k/|C| (0.001 at
+/// 300 000 px), so with any step above that, ties decide which regions grow (at 1/64,
+/// 159 regions on the demo scene instead of 96).
+const BUCKET_WIDTH: f32 = 1.0 / 16.0;
+/// Buckets `0..OVERFLOW` cover weights `0..256`; all heavier edges share `OVERFLOW`.
+const OVERFLOW: u16 = 4095;
+/// Weight bits of an edge slot that is not an edge (a neighbour outside the image or
+/// the mask); no non-negative f32 has this bit pattern.
+const NO_EDGE: u32 = u32::MAX;
+/// The four edges each pixel owns (right, down, down-right, up-right): 8-connectivity
+/// as in the authors' code. Edge slot = pixel · 4 + direction.
+const OFFSETS: [(isize, isize); 4] = [(1, 0), (0, 1), (1, 1), (1, -1)];
+
+/// Union-find over pixels. `find` walks only `parent`, kept apart from the per-root
+/// data so that the pointer chase touches a third of the memory.
+struct Forest {
     parent: Vec<u32>,
-    rank: Vec<u8>,
     size: Vec<u32>,
+    /// Int(C) + k/|C| of the component each root stands for.
     thresh: Vec<f32>,
 }
 
-impl Dsu {
-    fn find(&mut self, mut x: u32) -> u32 {
-        let mut root = x;
-        while self.parent[root as usize] != root {
-            root = self.parent[root as usize];
+impl Forest {
+    fn new(n: usize, k: f32) -> Self {
+        Self {
+            parent: (0..n as u32).collect(),
+            size: vec![1; n],
+            thresh: vec![k; n],
         }
-        while self.parent[x as usize] != root {
-            let next = self.parent[x as usize];
-            self.parent[x as usize] = root;
-            x = next;
-        }
-        root
     }
 
+    /// Root of `x`, halving the path on the way.
+    #[inline]
+    fn find(&mut self, mut x: u32) -> u32 {
+        loop {
+            let p = self.parent[x as usize];
+            if p == x {
+                return x;
+            }
+            let gp = self.parent[p as usize];
+            self.parent[x as usize] = gp;
+            x = gp;
+        }
+    }
+
+    /// Join two roots, the smaller under the larger (union by size); returns the new root.
+    #[inline]
     fn join(&mut self, a: u32, b: u32) -> u32 {
-        let (a, b) = if self.rank[a as usize] < self.rank[b as usize] {
+        let (a, b) = if self.size[a as usize] < self.size[b as usize] {
             (b, a)
         } else {
             (a, b)
         };
         self.parent[b as usize] = a;
         self.size[a as usize] += self.size[b as usize];
-        if self.rank[a as usize] == self.rank[b as usize] {
-            self.rank[a as usize] += 1;
-        }
         a
     }
+
+    fn size(&self, root: u32) -> u32 {
+        self.size[root as usize]
+    }
+}
+
+/// The two pixels of edge slot `slot` in an image `w` pixels wide.
+#[inline]
+fn endpoints(slot: u32, w: usize) -> (u32, u32) {
+    let i = (slot >> 2) as usize;
+    let (dx, dy) = OFFSETS[(slot & 3) as usize];
+    let j = ((i / w) as isize + dy) as usize * w + ((i % w) as isize + dx) as usize;
+    (i as u32, j as u32)
+}
+
+/// Pixel rows per task of the pre-smoothing; each task also filters `2r` rows around its
+/// band horizontally, so taller bands waste less and shorter ones stay in cache.
+const BAND_ROWS: usize = 32;
+
+/// Every pixel's pre-smoothed `(w_c L*, w_c a*, w_c b*, w_n n)`, so that an edge weight is
+/// the Euclidean distance of two features.
+///
+/// One weighted Gaussian (normalised convolution over the mask) of the five planes L*,
+/// a*, b*, p, q, the normals foreshortening-corrected as in `filter.rs`. It is fused
+/// into one pass over bands of rows, converting to L*a*b* on the fly: the general
+/// `smooth_weighted` takes each plane through separate full-image buffers, which at
+/// σ = 0.8 cost more than the filtering itself.
+fn features(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Vec<[f32; 6]> {
+    let (w, h) = (rgbn.width, rgbn.height);
+    let taps = gaussian_taps(params.sigma_px);
+    let r = taps.len() / 2;
+    let inv = 1.0 / white.max(1e-6);
+    // Masked L*, a*, b*, p, q and the weight.
+    let raw = |i: usize| -> [f32; 6] {
+        if !rgbn.mask[i] {
+            return [0.0; 6];
+        }
+        let [l, a, b] = lab_from_linear_rgb(rgbn.albedo[i].map(|v| if v.is_finite() { v * inv } else { 0.0 }));
+        let (p, q) = gradient_of_normal(rgbn.normal[i], NZ_MIN);
+        [l, a, b, p, q, 1.0]
+    };
+    let (cw, nw) = (params.colour_weight, params.normal_weight);
+    let mut out = vec![[0.0f32; 6]; w * h];
+    out.par_chunks_mut(BAND_ROWS * w.max(1))
+        .enumerate()
+        .for_each(|(band, dst)| {
+            let (y0, y1) = (band * BAND_ROWS, (band * BAND_ROWS + BAND_ROWS).min(h));
+            let (ya, yb) = (y0.saturating_sub(r), (y1 + r).min(h));
+            let mut src = vec![[0.0f32; 6]; w];
+            let mut horiz = vec![[0.0f32; 6]; (yb - ya) * w];
+            for y in ya..yb {
+                for (x, s) in src.iter_mut().enumerate() {
+                    *s = raw(y * w + x);
+                }
+                for (x, o) in horiz[(y - ya) * w..(y - ya + 1) * w].iter_mut().enumerate() {
+                    let (lo, hi) = (x.saturating_sub(r), (x + r).min(w - 1));
+                    let mut acc = [0.0f32; 6];
+                    for xx in lo..=hi {
+                        let t = taps[xx + r - x];
+                        for c in 0..6 {
+                            acc[c] += t * src[xx][c];
+                        }
+                    }
+                    *o = acc;
+                }
+            }
+            let mut acc = vec![[0.0f32; 6]; w];
+            for y in y0..y1 {
+                acc.iter_mut().for_each(|a| *a = [0.0; 6]);
+                for yy in y.saturating_sub(r)..=(y + r).min(h - 1) {
+                    let t = taps[yy + r - y];
+                    let row = &horiz[(yy - ya) * w..(yy - ya + 1) * w];
+                    for (a, v) in acc.iter_mut().zip(row) {
+                        for c in 0..6 {
+                            a[c] += t * v[c];
+                        }
+                    }
+                }
+                for (x, (o, a)) in dst[(y - y0) * w..(y - y0 + 1) * w].iter_mut().zip(&acc).enumerate() {
+                    if !rgbn.mask[y * w + x] || a[5] <= 1e-6 {
+                        continue;
+                    }
+                    let s = 1.0 / a[5];
+                    let n = normal_of_gradient(a[3] * s, a[4] * s);
+                    *o = [
+                        cw * a[0] * s,
+                        cw * a[1] * s,
+                        cw * a[2] * s,
+                        nw * n[0],
+                        nw * n[1],
+                        nw * n[2],
+                    ];
+                }
+            }
+        });
+    out
 }
 
 /// Segment `rgbn` with albedo white point `white`.
 pub fn segment(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Segmentation {
     let (w, h) = (rgbn.width, rgbn.height);
     let n = w * h;
-    let inv = 1.0 / white.max(1e-6);
-    let lab: Vec<[f32; 3]> = rgbn
-        .albedo
-        .par_iter()
-        .map(|a| lab_from_linear_rgb(a.map(|v| if v.is_finite() { v * inv } else { 0.0 })))
-        .collect();
-    let planes: Vec<Plane> = (0..3).map(|c| Plane::from_fn(w, h, |i| lab[i][c])).collect();
-    let weight = mask_plane(w, h, &rgbn.mask);
-    let lab_s = smooth_weighted(&planes, &weight, params.sigma_px).full(w, h);
-    let nrm = smooth_normals(rgbn, params.sigma_px);
-    let (cw, nw) = (params.colour_weight, params.normal_weight);
+    let f = features(rgbn, params, white);
     let dist = |i: usize, j: usize| -> f32 {
-        let dc: f32 = (0..3).map(|c| (lab_s[c].data[i] - lab_s[c].data[j]).powi(2)).sum();
-        let dn: f32 = (0..3).map(|c| (nrm[i][c] - nrm[j][c]).powi(2)).sum();
-        let d = (cw * cw * dc + nw * nw * dn).sqrt();
+        let d = (0..6).map(|c| (f[i][c] - f[j][c]).powi(2)).sum::<f32>().sqrt();
         if d.is_finite() {
             d
         } else {
             f32::MAX
         }
     };
-    // Edge id = pixel * 4 + direction (right, down, down-right, up-right); the key packs
-    // the weight's bit pattern (monotone for non-negative floats) above the id.
-    let offsets: [(isize, isize); 4] = [(1, 0), (0, 1), (1, 1), (1, -1)];
-    let mut keys: Vec<u64> = (0..n)
-        .into_par_iter()
-        .flat_map_iter(|i| {
-            let (x, y) = ((i % w) as isize, (i / w) as isize);
-            let m = rgbn.mask[i];
-            offsets.iter().enumerate().filter_map(move |(d, &(dx, dy))| {
-                let (xx, yy) = (x + dx, y + dy);
-                if !m || xx < 0 || yy < 0 || xx >= w as isize || yy >= h as isize {
-                    return None;
+    let mut weights = vec![NO_EDGE; 4 * n];
+    weights.par_chunks_mut(4 * w.max(1)).enumerate().for_each(|(y, row)| {
+        for x in 0..w {
+            let i = y * w + x;
+            if !rgbn.mask[i] {
+                continue;
+            }
+            for (d, &(dx, dy)) in OFFSETS.iter().enumerate() {
+                let (xx, yy) = (x as isize + dx, y as isize + dy);
+                if xx < 0 || yy < 0 || xx >= w as isize || yy >= h as isize {
+                    continue;
                 }
                 let j = yy as usize * w + xx as usize;
-                rgbn.mask[j].then(|| (u64::from(dist(i, j).to_bits()) << 32) | (i * 4 + d) as u64)
-            })
+                if rgbn.mask[j] {
+                    row[4 * x + d] = dist(i, j).to_bits();
+                }
+            }
+        }
+    });
+    // Buckets of increasing weight, each then sorted by exact weight (for non-negative
+    // floats the bit pattern orders like the value), ties by slot: the edges in the order
+    // Felzenszwalb and Huttenlocher prescribe.
+    let overflow = usize::from(OVERFLOW);
+    let mut edges = bucket_by(&weights, overflow + 1, |bits| {
+        (bits != NO_EDGE).then(|| ((f32::from_bits(bits) / BUCKET_WIDTH) as usize).min(overflow))
+    });
+    drop(weights);
+    edges.split_mut().par_iter_mut().for_each(|b| b.sort_unstable());
+    let edges = edges.items;
+    let slot_of = |e: u64| e as u32;
+    let mut forest = Forest::new(n, params.k);
+    for &e in &edges {
+        let wgt = f32::from_bits((e >> 32) as u32);
+        let (a, b) = endpoints(slot_of(e), w);
+        let (ra, rb) = (forest.find(a), forest.find(b));
+        if ra != rb && wgt <= forest.thresh[ra as usize] && wgt <= forest.thresh[rb as usize] {
+            let r = forest.join(ra, rb);
+            forest.thresh[r as usize] = wgt + params.k / forest.size(r) as f32;
+        }
+    }
+    // Small components merge along the lightest edges between components, in the same
+    // order. An edge inside one component now stays inside one, so only the edges that
+    // cross components after the first pass need to be visited.
+    let root: Vec<u32> = (0..n as u32).map(|i| forest.find(i)).collect();
+    let across: Vec<u32> = edges
+        .par_iter()
+        .map(|&e| slot_of(e))
+        .filter(|&s| {
+            let (a, b) = endpoints(s, w);
+            root[a as usize] != root[b as usize]
         })
         .collect();
-    keys.par_sort_unstable();
-    let other = |id: u64| -> (u32, u32) {
-        let i = (id >> 2) as usize;
-        let (dx, dy) = offsets[(id & 3) as usize];
-        let j = ((i / w) as isize + dy) as usize * w + ((i % w) as isize + dx) as usize;
-        (i as u32, j as u32)
-    };
-    let mut dsu = Dsu {
-        parent: (0..n as u32).collect(),
-        rank: vec![0; n],
-        size: vec![1; n],
-        thresh: vec![params.k; n],
-    };
-    for &key in &keys {
-        let wgt = f32::from_bits((key >> 32) as u32);
-        let (a, b) = other(key & 0xFFFF_FFFF);
-        let (ra, rb) = (dsu.find(a), dsu.find(b));
-        if ra != rb && wgt <= dsu.thresh[ra as usize] && wgt <= dsu.thresh[rb as usize] {
-            let r = dsu.join(ra, rb);
-            dsu.thresh[r as usize] = wgt + params.k / dsu.size[r as usize] as f32;
+    drop(edges);
+    let min_size = params.min_size;
+    for &slot in &across {
+        let (a, b) = endpoints(slot, w);
+        let (ra, rb) = (forest.find(a), forest.find(b));
+        if ra != rb && ((forest.size(ra) as usize) < min_size || (forest.size(rb) as usize) < min_size) {
+            forest.join(ra, rb);
         }
     }
-    for &key in &keys {
-        let (a, b) = other(key & 0xFFFF_FFFF);
-        let (ra, rb) = (dsu.find(a), dsu.find(b));
-        if ra != rb
-            && ((dsu.size[ra as usize] as usize) < params.min_size
-                || (dsu.size[rb as usize] as usize) < params.min_size)
-        {
-            dsu.join(ra, rb);
-        }
-    }
-    // Number roots by decreasing size (ties by first pixel) for stable labels.
+    // Number roots by decreasing size, ties by the component's first pixel in scan order.
     let mut roots: Vec<(u32, u32)> = Vec::new();
     let mut root_of = vec![NO_SEGMENT; n];
+    let mut seen = vec![false; n];
     for i in 0..n {
         if rgbn.mask[i] {
-            let r = dsu.find(i as u32);
+            let r = forest.find(i as u32);
             root_of[i] = r;
-            if r == i as u32 {
-                roots.push((dsu.size[r as usize], r));
+            if !seen[r as usize] {
+                seen[r as usize] = true;
+                roots.push((forest.size(r), r));
             }
         }
     }
-    // A root is always its own first member, so the loop above saw every root.
-    roots.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+    // Stable: equal sizes keep the order of their first pixels.
+    roots.sort_by_key(|&(size, _)| std::cmp::Reverse(size));
     let mut label_of_root = vec![NO_SEGMENT; n];
     for (k, &(_, r)) in roots.iter().enumerate() {
         label_of_root[r as usize] = k as u32;
     }
     let labels: Vec<u32> = root_of
-        .iter()
+        .par_iter()
         .map(|&r| {
             if r == NO_SEGMENT {
                 NO_SEGMENT
@@ -193,12 +317,7 @@ pub fn segment(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Segmentation 
             }
         })
         .collect();
-    let mut sizes = vec![0usize; roots.len()];
-    for &l in &labels {
-        if l != NO_SEGMENT {
-            sizes[l as usize] += 1;
-        }
-    }
+    let sizes = roots.iter().map(|&(s, _)| s as usize).collect();
     Segmentation {
         width: w,
         height: h,
