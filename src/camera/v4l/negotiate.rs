@@ -37,7 +37,8 @@ impl SizeRange {
     }
 
     pub fn contains(&self, width: u32, height: u32) -> bool {
-        let on_grid = |v: u32, min: u32, max: u32, step: u32| (min..=max).contains(&v) && (v - min) % step.max(1) == 0;
+        let on_grid =
+            |v: u32, min: u32, max: u32, step: u32| (min..=max).contains(&v) && (v - min).is_multiple_of(step.max(1));
         on_grid(width, self.min_width, self.max_width, self.step_width)
             && on_grid(height, self.min_height, self.max_height, self.step_height)
     }
