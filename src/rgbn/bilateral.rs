@@ -7,8 +7,14 @@
 //! filtered in the foreshortening-corrected `(p, q)` domain (see `filter.rs`) and
 //! renormalised; colour is filtered as linear RGB.
 //!
-//! [`joint_bilateral_brute`] is the exact reference, O(pixels × (6σ_s)²);
-//! [`joint_bilateral_fast`] is the domain transform (`domain_transform.rs`), O(pixels).
+//! [`joint_bilateral_brute`] is the exact reference, O(pixels × (6σ_s)²).
+//! [`joint_bilateral_fast`] is the domain transform (`domain_transform.rs`), O(pixels),
+//! corrected near guide steps: the domain transform's geodesic distance and the
+//! bilateral's Gaussian range weight agree on smooth guides and across steps far above
+//! σ_r, but differ by several percent within a window of steps of a fraction of σ_r to a
+//! few σ_r (the demo scene's stripes: 1.7% normals, 2.0% albedo RMS). There, and only
+//! there, the exact sum is computed eight pixels at a time (`bilateral_lanes.rs`); on the
+//! 2048×1536 demo scene that is 17–19% of the pixels.
 
 use rayon::prelude::*;
 
@@ -170,8 +176,8 @@ pub fn joint_bilateral_brute(channels: &[Plane], weight: &Plane, guide: &Guide, 
     result
 }
 
-/// Fast joint bilateral (domain transform) of `channels` with per-pixel `weight`; zero
-/// outside the mask.
+/// Fast joint bilateral of `channels` with per-pixel `weight` (domain transform, exact
+/// within a window of moderate guide steps); zero outside the mask.
 pub fn joint_bilateral_fast(channels: &[Plane], weight: &Plane, guide: &Guide, sigma_spatial_px: f32) -> Vec<Plane> {
     let (w, h) = (channels[0].width, channels[0].height);
     let mask: Vec<bool> = weight.data.iter().map(|&v| v > 0.0).collect();
@@ -190,6 +196,10 @@ pub fn joint_bilateral_fast(channels: &[Plane], weight: &Plane, guide: &Guide, s
         })
         .collect();
     domain_transform::filter(&mut out, weight, &d, sigma_spatial_px);
+    if let Some(win) = super::bilateral_lanes::Windowed::new(channels, weight, guide, sigma_spatial_px) {
+        let selected = win.near_steps();
+        win.exact_at(&selected, &mut out);
+    }
     out
 }
 
@@ -329,11 +339,10 @@ mod tests {
         let scene = synthetic::demo(256, 192);
         let (err, change, err_albedo) = compare(&scene, &p);
         eprintln!("demo: normals RMS {err:.4} (filter changed them by {change:.4}), albedo RMS {err_albedo:.4}");
-        // The bar is 1% RMS; the demo scene's moderate-contrast diagonal stripes and
-        // curved plate are not there yet (1.7% normals, 2.0% albedo; 2.9% and 2.4% with
-        // three equal boxes). This guards against regressions until they are.
-        assert!(err < 0.02, "demo: normal RMS {err}");
-        assert!(err_albedo < 0.025, "demo: albedo RMS {err_albedo}");
+        // The domain transform alone was 1.7% (normals) and 2.0% (albedo) off here, at
+        // the moderate-contrast diagonal stripes; the exact pass near steps fixes that.
+        assert!(err < 0.01, "demo: normal RMS {err}");
+        assert!(err_albedo < 0.01, "demo: albedo RMS {err_albedo}");
         assert!(change > 2.0 * err);
     }
 

@@ -5,6 +5,7 @@
 //! zero (never NaN), so kernels may read any pixel without checking for NaN.
 
 pub mod bilateral;
+pub mod bilateral_lanes;
 pub mod counting_sort;
 pub mod curvature;
 pub mod depth_edges;
