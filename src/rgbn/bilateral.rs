@@ -60,7 +60,7 @@ pub struct Guide {
 fn display_albedo(rgbn: &Rgbn, white: f32) -> Vec<[f32; 3]> {
     let inv = 1.0 / white.max(1e-6);
     rgbn.albedo
-        .iter()
+        .par_iter()
         .map(|a| a.map(|v| if v.is_finite() { (v * inv).clamp(0.0, 4.0) } else { 0.0 }))
         .collect()
 }

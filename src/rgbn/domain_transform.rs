@@ -95,14 +95,28 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
     // variances add up to σ_s² and the last, narrowest pass evens out the stripes that a
     // wide separable pass leaves along diagonal edges. A box of radius √3 σ_i has
     // variance σ_i².
+    // Even iterations run columns first, so that consecutive column passes share one
+    // transposition (a third of the transposes, which cost as much as the boxes).
+    let mut transposed = false;
     for it in 1..=PASSES {
         let n = PASSES as i32;
         let sigma_i = sigma_spatial_px.max(0.0) * 3f32.sqrt() * 2f32.powi(n - it as i32) / (4f32.powi(n) - 1.0).sqrt();
         let radius = 3f32.sqrt() * sigma_i;
-        box_rows_joint(&mut planes, &ct_h, w, radius);
-        let mut t: Vec<Plane> = planes.iter().map(transpose).collect();
-        box_rows_joint(&mut t, &ct_vt, h, radius);
-        planes = t.iter().map(transpose).collect();
+        let order = if it % 2 == 1 { [false, true] } else { [true, false] };
+        for columns in order {
+            if columns != transposed {
+                planes = planes.iter().map(transpose).collect();
+                transposed = columns;
+            }
+            if columns {
+                box_rows_joint(&mut planes, &ct_vt, h, radius);
+            } else {
+                box_rows_joint(&mut planes, &ct_h, w, radius);
+            }
+        }
+    }
+    if transposed {
+        planes = planes.iter().map(transpose).collect();
     }
     let sw = planes.pop().unwrap_or_else(|| Plane::new(w, h));
     for (c, p) in channels.iter_mut().zip(planes) {
@@ -152,24 +166,22 @@ fn box_rows_joint(planes: &mut [Plane], ct: &[f64], row_len: usize, radius: f32)
             per_row[y].push(row);
         }
     }
+    /// Where a pixel's box starts and ends, and the weights that turn the prefix sums
+    /// into it: `(prefix[hi + 1] − prefix[lo])·whole + v[lo]·at_lo + v[hi]·at_hi`.
+    #[derive(Clone, Copy, Default)]
+    struct Window {
+        lo: usize,
+        hi: usize,
+        whole: f64,
+        at_lo: f64,
+        at_hi: f64,
+    }
     per_row.par_iter_mut().zip(ct.par_chunks(row_len.max(1))).for_each_init(
-        || (Vec::<f64>::new(), Vec::<f64>::new()),
-        |(vals, prefix), (rows, c)| {
+        || (Vec::<Window>::new(), Vec::<f64>::new()),
+        |(windows, prefix), (rows, c)| {
             let n = c.len();
-            // Channel-interleaved values and prefix sums: vals[x * k + j].
-            vals.clear();
-            vals.resize(n * k, 0.0);
-            prefix.clear();
-            prefix.resize((n + 1) * k, 0.0);
-            for (j, row) in rows.iter().enumerate() {
-                let mut acc = 0.0f64;
-                for x in 0..n {
-                    let v = f64::from(row[x]);
-                    vals[x * k + j] = v;
-                    acc += v;
-                    prefix[(x + 1) * k + j] = acc;
-                }
-            }
+            // The bounds depend only on the coordinates: found once for every plane.
+            windows.clear();
             let overlap =
                 |i: usize, a: f64, b: f64| -> f64 { ((c[i] + 0.5).min(b) - (c[i] - 0.5).max(a)).clamp(0.0, 1.0) };
             let (mut lo, mut hi) = (0usize, 0usize);
@@ -184,20 +196,39 @@ fn box_rows_joint(planes: &mut [Plane], ct: &[f64], row_len: usize, radius: f32)
                 while hi + 1 < n && c[hi + 1] - 0.5 < b {
                     hi += 1;
                 }
-                if lo == hi {
-                    let o = overlap(lo, a, b) * norm;
-                    for (j, row) in rows.iter_mut().enumerate() {
-                        row[x] = (vals[lo * k + j] * o) as f32;
+                windows.push(if lo == hi {
+                    Window {
+                        lo,
+                        hi,
+                        whole: 0.0,
+                        at_lo: overlap(lo, a, b) * norm,
+                        at_hi: 0.0,
                     }
                 } else {
-                    let (ol, oh) = (1.0 - overlap(lo, a, b), 1.0 - overlap(hi, a, b));
-                    for (j, row) in rows.iter_mut().enumerate() {
-                        let sum = prefix[(hi + 1) * k + j]
-                            - prefix[lo * k + j]
-                            - ol * vals[lo * k + j]
-                            - oh * vals[hi * k + j];
-                        row[x] = (sum * norm) as f32;
+                    Window {
+                        lo,
+                        hi,
+                        whole: norm,
+                        at_lo: -(1.0 - overlap(lo, a, b)) * norm,
+                        at_hi: -(1.0 - overlap(hi, a, b)) * norm,
                     }
+                });
+            }
+            for row in rows.iter_mut() {
+                prefix.clear();
+                prefix.push(0.0);
+                let mut acc = 0.0f64;
+                for &v in row.iter() {
+                    acc += f64::from(v);
+                    prefix.push(acc);
+                }
+                let prefix = &prefix[..];
+                for (o, wd) in row.iter_mut().zip(windows.iter()) {
+                    // The row is overwritten in place: input values come back as prefix
+                    // differences.
+                    let v_lo = prefix[wd.lo + 1] - prefix[wd.lo];
+                    let v_hi = prefix[wd.hi + 1] - prefix[wd.hi];
+                    *o = ((prefix[wd.hi + 1] - prefix[wd.lo]) * wd.whole + v_lo * wd.at_lo + v_hi * wd.at_hi) as f32;
                 }
             }
         },

@@ -35,10 +35,24 @@ const DELTA: f32 = 6.0 / 29.0;
 
 fn lab_f(t: f32) -> f32 {
     if t > DELTA * DELTA * DELTA {
-        t.cbrt()
+        cbrt_positive(t)
     } else {
         t / (3.0 * DELTA * DELTA) + 4.0 / 29.0
     }
+}
+
+/// Cube root of a positive finite `t`: an exponent-bits first guess (within 4%) and two
+/// Halley steps (cubic convergence: 4% → 10⁻⁵ → f32 rounding). Every filter and the
+/// segmentation convert millions of pixels to L*a*b*, and libm's `cbrtf` was the largest
+/// part of building a guide.
+#[inline]
+fn cbrt_positive(t: f32) -> f32 {
+    let mut y = f32::from_bits(t.to_bits() / 3 + 0x2A51_2CE3);
+    for _ in 0..2 {
+        let y3 = y * y * y;
+        y *= (y3 + 2.0 * t) / (2.0 * y3 + t);
+    }
+    y
 }
 
 fn lab_f_inv(t: f32) -> f32 {
@@ -69,6 +83,16 @@ mod tests {
         assert!(k[0].abs() < 1e-4);
         // Middle grey (18% reflectance) is L* ≈ 49.5.
         assert!((lab_from_linear_rgb([0.18; 3])[0] - 49.5).abs() < 0.3);
+    }
+
+    #[test]
+    fn fast_cube_root_is_exact_to_f32_rounding() {
+        let mut t = DELTA * DELTA * DELTA;
+        while t < 64.0 {
+            let (got, want) = (cbrt_positive(t), f64::from(t).cbrt());
+            assert!((f64::from(got) - want).abs() <= 3e-7 * want, "{t}: {got} vs {want}");
+            t *= 1.0007;
+        }
     }
 
     #[test]
