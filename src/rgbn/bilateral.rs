@@ -177,8 +177,18 @@ pub fn joint_bilateral_brute(channels: &[Plane], weight: &Plane, guide: &Guide, 
 }
 
 /// Fast joint bilateral of `channels` with per-pixel `weight` (domain transform, exact
-/// within a window of moderate guide steps); zero outside the mask.
+/// near moderate guide steps); zero outside the mask.
 pub fn joint_bilateral_fast(channels: &[Plane], weight: &Plane, guide: &Guide, sigma_spatial_px: f32) -> Vec<Plane> {
+    let mut out = domain_transform_only(channels, weight, guide, sigma_spatial_px);
+    if let Some(win) = super::bilateral_lanes::Windowed::new(channels, weight, guide, sigma_spatial_px) {
+        let selected = win.near_steps();
+        win.exact_at(&selected, &mut out);
+    }
+    out
+}
+
+/// The domain transform of `channels` with per-pixel `weight`; zero outside the mask.
+pub fn domain_transform_only(channels: &[Plane], weight: &Plane, guide: &Guide, sigma_spatial_px: f32) -> Vec<Plane> {
     let (w, h) = (channels[0].width, channels[0].height);
     let mask: Vec<bool> = weight.data.iter().map(|&v| v > 0.0).collect();
     let mask = &mask;
@@ -196,17 +206,19 @@ pub fn joint_bilateral_fast(channels: &[Plane], weight: &Plane, guide: &Guide, s
         })
         .collect();
     domain_transform::filter(&mut out, weight, &d, sigma_spatial_px);
-    if let Some(win) = super::bilateral_lanes::Windowed::new(channels, weight, guide, sigma_spatial_px) {
-        let selected = win.near_steps();
-        win.exact_at(&selected, &mut out);
-    }
     out
 }
 
 /// Which implementation to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Method {
+    /// [`joint_bilateral_fast`]: within 1% RMS of the exact filter.
     Fast,
+    /// The domain transform alone, O(pixels) at any σ_s: an edge-preserving smoothing
+    /// that differs from the bilateral by a few percent near moderate steps, for washes
+    /// whose wide σ_s would make exact sums near every step expensive.
+    DomainTransform,
+    /// [`joint_bilateral_brute`], the reference.
     Brute,
 }
 
@@ -237,6 +249,7 @@ pub fn bilateral_normals(rgbn: &Rgbn, params: &BilateralParams, white: f32, meth
     let ch = [g.p, g.q];
     let f = match method {
         Method::Fast => joint_bilateral_fast(&ch, &weight, &guide, params.sigma_spatial_px),
+        Method::DomainTransform => domain_transform_only(&ch, &weight, &guide, params.sigma_spatial_px),
         Method::Brute => joint_bilateral_brute(&ch, &weight, &guide, params.sigma_spatial_px),
     };
     (0..rgbn.pixels())
@@ -269,6 +282,7 @@ pub fn bilateral_albedo(rgbn: &Rgbn, params: &BilateralParams, white: f32, metho
     let weight = super::filter::mask_plane(w, h, &rgbn.mask);
     let f = match method {
         Method::Fast => joint_bilateral_fast(&ch, &weight, &guide, params.sigma_spatial_px),
+        Method::DomainTransform => domain_transform_only(&ch, &weight, &guide, params.sigma_spatial_px),
         Method::Brute => joint_bilateral_brute(&ch, &weight, &guide, params.sigma_spatial_px),
     };
     (0..rgbn.pixels())

@@ -297,6 +297,9 @@ stamp!(rows_0_3, 0, 3);
 /// `bilateral.rs`). The blur keeps sensor noise in the guide from counting as steps.
 const STEP_SIGMAS: f32 = 0.3;
 
+/// How far from a step, in σ_s, the exact sum is taken.
+const BAND_SIGMAS: f32 = 1.5;
+
 /// A joint bilateral problem with every plane padded for lane-wise windows: it picks the
 /// pixels that need the exact sum and computes it there.
 pub struct Windowed {
@@ -307,6 +310,7 @@ pub struct Windowed {
     dims: usize,
     channels: usize,
     inv2s: f32,
+    sigma_spatial_px: f32,
 }
 
 impl Windowed {
@@ -331,10 +335,11 @@ impl Windowed {
             dims: guide.dims,
             channels: channels.len(),
             inv2s: 1.0 / (2.0 * sigma_spatial_px * sigma_spatial_px).max(1e-12),
+            sigma_spatial_px,
         })
     }
 
-    /// Pixels with weight whose window (radius ⌈3σ_s⌉) holds a neighbour step of at least
+    /// Pixels with weight within [`BAND_SIGMAS`] σ_s of a neighbour step of at least
     /// [`STEP_SIGMAS`] in the blurred guide.
     pub fn near_steps(&self) -> Vec<bool> {
         let (w, h, r) = (self.w, self.h, self.padded.radius);
@@ -387,11 +392,14 @@ impl Windowed {
                         || (y + 1 < h && live(y + 1, x) && down[x] >= t2));
             }
         });
-        // Dilation by the window: along rows, then along columns with row sweeps.
+        // Dilation by 1.5σ_s, along rows, then along columns with row sweeps: the
+        // domain transform's error falls off quickly away from a step (demo scene: 0.14%
+        // normals RMS with 1.5σ_s, 0.06% with the whole 3σ_s window, at half the pixels).
+        let band = (BAND_SIGMAS * self.sigma_spatial_px).ceil() as usize;
         let mut near = vec![false; w * h];
         near.par_chunks_mut(w)
             .zip(step.par_chunks(w))
-            .for_each(|(o, s)| near_1d(s, o, r));
+            .for_each(|(o, s)| near_1d(s, o, band));
         let mut out = vec![false; w * h];
         let mut last = vec![usize::MAX; w];
         for y in 0..h {
@@ -399,7 +407,7 @@ impl Windowed {
                 if near[y * w + x] {
                     last[x] = y;
                 }
-                out[y * w + x] = last[x] != usize::MAX && y - last[x] <= r;
+                out[y * w + x] = last[x] != usize::MAX && y - last[x] <= band;
             }
         }
         let mut next = vec![usize::MAX; w];
@@ -408,7 +416,7 @@ impl Windowed {
                 if near[y * w + x] {
                     next[x] = y;
                 }
-                let hit = next[x] != usize::MAX && next[x] - y <= r;
+                let hit = next[x] != usize::MAX && next[x] - y <= band;
                 out[y * w + x] = (out[y * w + x] || hit) && p.weight[at(y, x)] > 0.0;
             }
         }
@@ -495,10 +503,10 @@ mod tests {
         let win = Windowed::new(&ch, &weight, &guide(1.0), 2.0).expect("stamped shape");
         let sel = win.near_steps();
         // Blurred, the step is 0.25, 0.5, 0.25 σ between columns 28..31: only 29 → 30
-        // counts, and the window radius is 6.
+        // counts, and the band is ⌈1.5 σ_s⌉ = 3 px.
         for y in 0..h {
             for x in 0..w {
-                let expect = (23..=35).contains(&x);
+                let expect = (26..=32).contains(&x);
                 assert_eq!(sel[y * w + x], expect, "({x}, {y})");
             }
         }
