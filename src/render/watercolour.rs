@@ -75,7 +75,13 @@ pub fn watercolour(ctx: &Ctx<'_>, p: &WatercolourParams) -> Canvas {
     let (albedo, normals) = rayon::join(
         // A wash, not a measurement: the domain transform's edge-preserving smoothing
         // at σ = 6 px, without the exact sums near steps (1369 taps a pixel there).
-        || display_albedo(&bilateral_albedo(rgbn, &bp, ctx.white, Method::DomainTransform), &rgbn.mask, 1.0),
+        || {
+            display_albedo(
+                &bilateral_albedo(rgbn, &bp, ctx.white, Method::DomainTransform),
+                &rgbn.mask,
+                1.0,
+            )
+        },
         || smooth_normals(rgbn, p.normal_sigma_px),
     );
     let wash: Vec<[f32; 3]> = (0..w * h)
