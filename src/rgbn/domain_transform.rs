@@ -12,9 +12,9 @@
 //! up sensor noise to first order. With the ℓ2 step the filter equals the Gaussian
 //! bilateral on ramps and differs only across steps (geodesic versus chord distance).
 //! Mask edges are infinitely long, so nothing crosses them.
-//! It differs from a brute-force bilateral where the guide is noisy (distances add up
-//! along the path), so the guide may be pre-smoothed; the test in
-//! `bilateral.rs` measures the remaining difference against the brute-force reference.
+//! Across moderate steps (a fraction of σ_r to a few σ_r) that difference reaches a few
+//! percent, so `bilateral.rs` takes exact sums there (`bilateral_lanes.rs`); its tests
+//! measure both against the brute-force reference.
 
 use rayon::prelude::*;
 
