@@ -14,7 +14,7 @@
 //! σ_r, but differ by several percent within a window of steps of a fraction of σ_r to a
 //! few σ_r (the demo scene's stripes: 1.7% normals, 2.0% albedo RMS). There, and only
 //! there, the exact sum is computed eight pixels at a time (`bilateral_lanes.rs`); on the
-//! 2048×1536 demo scene that is 17–19% of the pixels.
+//! 2048×1536 demo scene that is 11–12% of the pixels (toon, toon-colour).
 
 use rayon::prelude::*;
 
