@@ -16,7 +16,7 @@ use crate::rgbn::synthetic::hash_noise;
 
 crate::style_params! {
     pub struct WatercolourParams {
-        /// Colour smoothing (joint bilateral on colour): spatial sigma, pixels.
+        /// Colour smoothing (domain transform on a colour guide): spatial sigma, pixels.
         colour_sigma_px: f32 = 6.0,
         /// Colour smoothing: CIE Lab ΔE sigma.
         colour_sigma_lab: f32 = 14.0,
