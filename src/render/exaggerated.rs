@@ -103,12 +103,42 @@ impl ExaggeratedParams {
 }
 
 /// Light projected into the tangent plane of `n`; None when the light is (nearly) along it.
-#[inline]
+/// The reference for the vectorised rows of [`exaggerated_terms`].
+#[cfg(test)]
 fn tangent_light(l: [f32; 3], n: [f32; 3]) -> Option<[f32; 3]> {
     let d = dot3(l, n);
     let t = [l[0] - d * n[0], l[1] - d * n[1], l[2] - d * n[2]];
     let len = dot3(t, t).sqrt();
     (len > 1e-6 && len.is_finite()).then(|| t.map(|v| v / len))
+}
+
+/// One row of one level as unit normals, structure of arrays (so the per-level loops
+/// below vectorise); non-finite gradients read as flat, like `normal_of_gradient`.
+struct NormalRow {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+}
+
+impl NormalRow {
+    fn new(w: usize) -> Self {
+        Self {
+            x: vec![0.0; w],
+            y: vec![0.0; w],
+            z: vec![0.0; w],
+        }
+    }
+
+    fn set_from_gradient(&mut self, p: &[f32], q: &[f32]) {
+        for (((nx, ny), nz), (&p, &q)) in self.x.iter_mut().zip(&mut self.y).zip(&mut self.z).zip(p.iter().zip(q)) {
+            let p = if p.is_finite() { p } else { 0.0 };
+            let q = if q.is_finite() { q } else { 0.0 };
+            let inv = 1.0 / (1.0 + p * p + q * q).sqrt();
+            *nx = -p * inv;
+            *ny = -q * inv;
+            *nz = inv;
+        }
+    }
 }
 
 /// Per-pixel (shade in 0..1, base coat c_b) for the exaggerated-shading formula.
@@ -123,36 +153,56 @@ pub fn exaggerated_terms(ctx: &Ctx<'_>, p: &ExaggeratedParams) -> Vec<(f32, f32,
     let detail_total: f32 = k[..b].iter().sum();
     let taps = ss.column_taps();
     let mut out = vec![(1.0f32, 0.0f32, 0.0f32); w * h];
+    struct Scratch {
+        rows: crate::rgbn::pyramid::RowScratch,
+        p: Vec<f32>,
+        q: Vec<f32>,
+        fine: NormalRow,
+        coarse: NormalRow,
+        detail: Vec<f32>,
+    }
     out.par_chunks_mut(w.max(1)).enumerate().for_each_init(
-        || (ss.row_scratch(), vec![vec![[0.0f32; 3]; w]; b + 1]),
-        |(scratch, rows), (y, orow)| {
+        || Scratch {
+            rows: ss.row_scratch(),
+            p: vec![0.0; w],
+            q: vec![0.0; w],
+            fine: NormalRow::new(w),
+            coarse: NormalRow::new(w),
+            detail: vec![0.0; w],
+        },
+        |sc, (y, orow)| {
             let mrow = &rgbn.mask[y * w..(y + 1) * w];
             if !mrow.iter().any(|&m| m) {
                 return;
             }
-            for (lvl, r) in rows.iter_mut().enumerate() {
-                ss.row_normals(lvl, y, &taps, scratch, r);
+            ss.row_gradients(0, y, &taps, &mut sc.rows, &mut sc.p, &mut sc.q);
+            sc.fine.set_from_gradient(&sc.p, &sc.q);
+            sc.detail.fill(0.0);
+            for (lvl, &k_lvl) in k.iter().enumerate().take(b) {
+                ss.row_gradients(lvl + 1, y, &taps, &mut sc.rows, &mut sc.p, &mut sc.q);
+                sc.coarse.set_from_gradient(&sc.p, &sc.q);
+                // c = clamp(a n_i·t), t the light's unit projection into the tangent plane
+                // of n_{i+1}: t = (l − (l·n_{i+1}) n_{i+1}) / sqrt(1 − (l·n_{i+1})²), and
+                // 0 where the light is along n_{i+1} (no tangent direction).
+                let (f, c) = (&sc.fine, &sc.coarse);
+                for x in 0..w {
+                    let (nx, ny, nz) = (f.x[x], f.y[x], f.z[x]);
+                    let (mx, my, mz) = (c.x[x], c.y[x], c.z[x]);
+                    let d = l[0] * mx + l[1] * my + l[2] * mz;
+                    let len2 = 1.0 - d * d;
+                    let inv_len = if len2 > 1e-12 { 1.0 / len2.sqrt() } else { 0.0 };
+                    let n_dot_t = (l[0] * nx + l[1] * ny + l[2] * nz) - d * (nx * mx + ny * my + nz * mz);
+                    sc.detail[x] += k_lvl * (p.contrast * n_dot_t * inv_len).clamp(-1.0, 1.0);
+                }
+                std::mem::swap(&mut sc.fine, &mut sc.coarse);
             }
             for x in 0..w {
                 if !mrow[x] {
                     continue;
                 }
-                let mut shade = 0.0;
-                let mut detail = 0.0;
-                let mut n_i = rows[0][x];
-                for lvl in 0..b {
-                    let n_next = rows[lvl + 1][x];
-                    let c = match tangent_light(l, n_next) {
-                        Some(lt) => (p.contrast * dot3(n_i, lt)).clamp(-1.0, 1.0),
-                        None => 0.0,
-                    };
-                    shade += k[lvl] * c;
-                    detail += k[lvl] * c;
-                    n_i = n_next;
-                }
-                let cb = dot3(n_i, l).clamp(-1.0, 1.0);
-                shade += k[b] * cb;
-                let s = 0.5 + 0.5 * shade;
+                let detail = sc.detail[x];
+                let cb = (l[0] * sc.fine.x[x] + l[1] * sc.fine.y[x] + l[2] * sc.fine.z[x]).clamp(-1.0, 1.0);
+                let s = 0.5 + 0.5 * (detail + k[b] * cb);
                 let d = if detail_total > 0.0 {
                     0.5 + 0.5 * detail / detail_total
                 } else {
@@ -217,6 +267,49 @@ mod tests {
         assert!(*k.last().unwrap() > 0.0, "base coat weight must be set");
         // e = −0.5: finer levels weigh more.
         assert!(k[1] > k[2]);
+    }
+
+    /// The row-wise, branch-free formula equals the per-pixel definition.
+    #[test]
+    fn rows_match_the_per_pixel_definition() {
+        let mut s = crate::rgbn::synthetic::demo(96, 72);
+        crate::rgbn::synthetic::add_normal_noise(&mut s, 0.05, 2);
+        let params = crate::render::StyleParams::default();
+        let ctx = Ctx {
+            rgbn: &s,
+            white: 1.0,
+            light: super::super::canvas::unit_light([-0.4, 0.5, 0.8]),
+            paper: [1.0; 3],
+            params: &params,
+        };
+        let p = ExaggeratedParams::default();
+        let got = exaggerated_terms(&ctx, &p);
+        let sigmas = p.sigmas(s.width, s.height);
+        let k = p.level_weights(&sigmas);
+        let ss = ScaleSpace::new(&s, &sigmas);
+        let b = sigmas.len() - 1;
+        let mut checked = 0;
+        for y in 0..s.height {
+            for x in 0..s.width {
+                let i = y * s.width + x;
+                if !s.mask[i] {
+                    continue;
+                }
+                let mut shade = 0.0;
+                for lvl in 0..b {
+                    let (n_i, n_next) = (ss.normal_at(lvl, x, y), ss.normal_at(lvl + 1, x, y));
+                    if let Some(t) = tangent_light(ctx.light, n_next) {
+                        shade += k[lvl] * (p.contrast * dot3(n_i, t)).clamp(-1.0, 1.0);
+                    }
+                }
+                let cb = dot3(ss.normal_at(b, x, y), ctx.light).clamp(-1.0, 1.0);
+                let want = 0.5 + 0.5 * (shade + k[b] * cb);
+                assert!((got[i].0 - want).abs() < 1e-4, "({x}, {y}): {} vs {want}", got[i].0);
+                assert!((got[i].1 - cb).abs() < 1e-5);
+                checked += 1;
+            }
+        }
+        assert!(checked > 1000);
     }
 
     #[test]

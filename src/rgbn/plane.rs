@@ -90,30 +90,20 @@ pub fn convolve_separable(p: &Plane, taps: &[f32]) -> Plane {
     let mut tmp = vec![0.0f32; w * h];
     tmp.par_chunks_mut(w.max(1))
         .zip(p.data.par_chunks(w.max(1)))
-        .for_each(|(out, row)| {
-            let ru = r as usize;
-            for (x, o) in out.iter_mut().enumerate() {
-                if x >= ru && x + ru < w {
-                    // Interior: every tap in range, no index arithmetic per tap.
-                    let win = &row[x - ru..=x + ru];
-                    *o = win.iter().zip(taps).map(|(a, b)| a * b).sum();
-                    continue;
-                }
-                let lo = (x as isize - r).max(0) as usize;
-                let hi = ((x as isize + r) as usize).min(w - 1);
-                let mut acc = 0.0;
-                for xx in lo..=hi {
-                    acc += row[xx] * taps[(xx as isize - x as isize + r) as usize];
-                }
-                *o = acc;
-            }
-        });
+        .for_each(|(out, row)| convolve_row(row, taps, out));
     let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w.max(1)).enumerate().for_each(|(y, orow)| {
         let lo = (y as isize - r).max(0) as usize;
         let hi = ((y as isize + r) as usize).min(h - 1);
-        for yy in lo..=hi {
-            let k = taps[(yy as isize - y as isize + r) as usize];
+        // The first row is stored, not added: reading a freshly allocated zero page
+        // before writing it costs a second page fault and a TLB shootdown on every core.
+        let tap = |yy: usize| taps[(yy as isize - y as isize + r) as usize];
+        let (k0, src0) = (tap(lo), &tmp[lo * w..(lo + 1) * w]);
+        for (o, s) in orow.iter_mut().zip(src0) {
+            *o = k0 * s;
+        }
+        for yy in lo + 1..=hi {
+            let k = tap(yy);
             let src = &tmp[yy * w..(yy + 1) * w];
             for (o, s) in orow.iter_mut().zip(src) {
                 *o += k * s;
@@ -124,6 +114,37 @@ pub fn convolve_separable(p: &Plane, taps: &[f32]) -> Plane {
         width: w,
         height: h,
         data: out,
+    }
+}
+
+/// One row convolved with `taps` (zero outside the row) into `out`. The interior is
+/// accumulated one tap at a time over the whole row (an axpy of a shifted slice), which
+/// vectorises; a dot product per pixel would not, because a float sum may not be
+/// reordered. The first tap is stored, not added (see the column pass).
+fn convolve_row(row: &[f32], taps: &[f32], out: &mut [f32]) {
+    let w = row.len();
+    let r = taps.len() / 2;
+    if w > 2 * r {
+        let interior = &mut out[r..w - r];
+        let n = interior.len();
+        for (o, &v) in interior.iter_mut().zip(&row[..n]) {
+            *o = taps[0] * v;
+        }
+        for (k, &t) in taps.iter().enumerate().skip(1) {
+            let src = &row[k..k + interior.len()];
+            for (o, &v) in interior.iter_mut().zip(src) {
+                *o += t * v;
+            }
+        }
+    }
+    for x in (0..w.min(r)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+        let lo = x.saturating_sub(r);
+        let hi = (x + r).min(w - 1);
+        let mut acc = 0.0;
+        for xx in lo..=hi {
+            acc += row[xx] * taps[xx + r - x];
+        }
+        out[x] = acc;
     }
 }
 

@@ -90,9 +90,32 @@ impl ScaleSpace {
         }
     }
 
-    /// The level's unit normals along fine row `row` (the same values as
-    /// [`ScaleSpace::normal_at`], interpolated separably: two coarse rows once, then two
-    /// taps per pixel).
+    /// The level's `(p, q)` along fine row `row` (the values that
+    /// [`ScaleSpace::normal_at`] turns into normals, interpolated separably: two coarse
+    /// rows once, then two taps per pixel). Styles that combine many levels per pixel
+    /// work on these rows directly, so their inner loops vectorise.
+    pub fn row_gradients(
+        &self,
+        level: usize,
+        row: usize,
+        taps: &[ColumnTaps],
+        scratch: &mut RowScratch,
+        p_out: &mut [f32],
+        q_out: &mut [f32],
+    ) {
+        let s = &self.levels[level].smoothed;
+        let w = self.width;
+        if s.factor == 1 {
+            p_out[..w].copy_from_slice(&s.channels[0].data[row * w..(row + 1) * w]);
+            q_out[..w].copy_from_slice(&s.channels[1].data[row * w..(row + 1) * w]);
+            return;
+        }
+        let sc = &mut scratch.levels[level];
+        sc.interpolate_row(&s.channels, &s.weight, fine_to_coarse(row, s.factor));
+        sc.blend_pair(&taps[level], p_out, q_out);
+    }
+
+    /// The level's unit normals along fine row `row` (see [`ScaleSpace::row_gradients`]).
     pub fn row_normals(
         &self,
         level: usize,
@@ -101,24 +124,13 @@ impl ScaleSpace {
         scratch: &mut RowScratch,
         out: &mut [[f32; 3]],
     ) {
-        let s = &self.levels[level].smoothed;
-        let w = self.width;
-        if s.factor == 1 {
-            let (p, q) = (
-                &s.channels[0].data[row * w..(row + 1) * w],
-                &s.channels[1].data[row * w..(row + 1) * w],
-            );
-            for x in 0..w {
-                out[x] = normal_of_gradient(p[x], q[x]);
-            }
-            return;
+        let (mut p, mut q) = (std::mem::take(&mut scratch.p), std::mem::take(&mut scratch.q));
+        self.row_gradients(level, row, taps, scratch, &mut p, &mut q);
+        for x in 0..self.width {
+            out[x] = normal_of_gradient(p[x], q[x]);
         }
-        let sc = &mut scratch.levels[level];
-        sc.interpolate_row(&s.channels, &s.weight, fine_to_coarse(row, s.factor));
-        sc.blend_pair(&taps[level], &mut scratch.p, &mut scratch.q);
-        for x in 0..w {
-            out[x] = normal_of_gradient(scratch.p[x], scratch.q[x]);
-        }
+        scratch.p = p;
+        scratch.q = q;
     }
 
     /// The level's normals at full resolution, zero outside `mask`.
