@@ -144,6 +144,21 @@ fn perpendicular_in_metric(v: [f32; 2], e: f32, f: f32, g: f32) -> [f32; 2] {
     }
 }
 
+/// The unit vector at half the angle of `(c, s)`: `(cos θ/2, sin θ/2)` for
+/// `θ = atan2(s, c)`, so cos θ/2 ≥ 0, from the half-angle identities instead of
+/// atan2, cos and sin (three transcendental calls per full-resolution pixel).
+#[inline]
+fn half_angle(c: f32, s: f32) -> [f32; 2] {
+    let r = (c * c + s * s).sqrt();
+    if !(r > 1e-30 && r.is_finite()) {
+        return [1.0, 0.0];
+    }
+    let cos = c / r;
+    let x = (0.5 * (1.0 + cos)).max(0.0).sqrt();
+    let y = (0.5 * (1.0 - cos)).max(0.0).sqrt();
+    [x, if s < 0.0 { -y } else { y }]
+}
+
 /// Minimum level weight for a grid point to take part in finite differences.
 const VALID: f32 = 0.05;
 
@@ -165,72 +180,68 @@ impl CurvatureField {
         }
     }
 
-    /// `f(p, q, ∂n/∂x, ∂n/∂y)` at every grid point with data (default elsewhere).
+    /// `f(p, q, ∂n/∂x, ∂n/∂y)` at every grid point with data (default elsewhere). The
+    /// unit normals are computed once per point (each is used by up to five
+    /// differences), and a point's validity travels with its normal.
     fn per_point<T: Default + Send>(s: &Smoothed, f: impl Fn(f32, f32, [f32; 3], [f32; 3]) -> T + Sync) -> Vec<T> {
         let (w, h) = (s.weight.width, s.weight.height);
         let (p, q) = (&s.channels[0], &s.channels[1]);
         let spacing = s.factor as f32;
-        let valid = |i: usize| s.weight.data[i] > VALID;
-        let nrm = |i: usize| normal_of_gradient(p.data[i], q.data[i]);
+        let normals: Vec<Option<[f32; 3]>> = (0..w * h)
+            .into_par_iter()
+            .map(|i| (s.weight.data[i] > VALID).then(|| normal_of_gradient(p.data[i], q.data[i])))
+            .collect();
+        let mut out: Vec<T> = Vec::with_capacity(w * h);
         (0..w * h)
             .into_par_iter()
             .map(|i| {
-                if !valid(i) {
+                let Some(c) = normals[i] else {
                     return T::default();
-                }
+                };
                 let (x, y) = (i % w, i / w);
-                let diff = |a: Option<usize>, b: Option<usize>| -> [f32; 3] {
-                    // Central difference, one-sided at mask and image edges.
-                    let c = nrm(i);
+                // Central difference, one-sided at mask and image edges.
+                let diff = |a: Option<[f32; 3]>, b: Option<[f32; 3]>| -> [f32; 3] {
                     match (a, b) {
-                        (Some(a), Some(b)) => {
-                            let (na, nb) = (nrm(a), nrm(b));
-                            [0, 1, 2].map(|k| (na[k] - nb[k]) / (2.0 * spacing))
-                        }
-                        (Some(a), None) => {
-                            let na = nrm(a);
-                            [0, 1, 2].map(|k| (na[k] - c[k]) / spacing)
-                        }
-                        (None, Some(b)) => {
-                            let nb = nrm(b);
-                            [0, 1, 2].map(|k| (c[k] - nb[k]) / spacing)
-                        }
+                        (Some(na), Some(nb)) => [0, 1, 2].map(|k| (na[k] - nb[k]) / (2.0 * spacing)),
+                        (Some(na), None) => [0, 1, 2].map(|k| (na[k] - c[k]) / spacing),
+                        (None, Some(nb)) => [0, 1, 2].map(|k| (c[k] - nb[k]) / spacing),
                         (None, None) => [0.0; 3],
                     }
                 };
-                let right = (x + 1 < w).then_some(i + 1).filter(|&j| valid(j));
-                let left = (x > 0).then(|| i - 1).filter(|&j| valid(j));
-                let up = (y > 0).then(|| i - w).filter(|&j| valid(j));
-                let down = (y + 1 < h).then_some(i + w).filter(|&j| valid(j));
+                let right = if x + 1 < w { normals[i + 1] } else { None };
+                let left = if x > 0 { normals[i - 1] } else { None };
+                let up = if y > 0 { normals[i - w] } else { None };
+                let down = if y + 1 < h { normals[i + w] } else { None };
                 let dn_dx = diff(right, left);
                 // y is up: the derivative along y is minus the one along rows.
                 let dn_dy = diff(up, down);
                 f(p.data[i], q.data[i], dn_dx, dn_dy)
             })
-            .collect()
+            .collect_into_vec(&mut out);
+        out
     }
 
     fn from_locals(s: &Smoothed, locals: &[Local]) -> Self {
         let (w, h) = (s.weight.width, s.weight.height);
-        let plane = |f: &dyn Fn(&Local) -> f32| Plane {
+        let plane = |f: fn(&Local) -> f32| Plane {
             width: w,
             height: h,
-            data: locals.iter().map(f).collect(),
+            data: locals.par_iter().map(f).collect(),
         };
         Self {
             width: w,
             height: h,
             factor: s.factor,
             weight: s.weight.clone(),
-            mean: plane(&|l| l.mean),
-            gauss: plane(&|l| l.gauss),
-            k1: plane(&|l| l.k1),
-            k2: plane(&|l| l.k2),
-            e1x: plane(&|l| l.e1[0]),
-            e1y: plane(&|l| l.e1[1]),
-            e2x: plane(&|l| l.e2[0]),
-            e2y: plane(&|l| l.e2[1]),
-            radial: plane(&|l| l.radial),
+            mean: plane(|l| l.mean),
+            gauss: plane(|l| l.gauss),
+            k1: plane(|l| l.k1),
+            k2: plane(|l| l.k2),
+            e1x: plane(|l| l.e1[0]),
+            e1y: plane(|l| l.e1[1]),
+            e2x: plane(|l| l.e2[0]),
+            e2y: plane(|l| l.e2[1]),
+            radial: plane(|l| l.radial),
         }
     }
 
@@ -246,17 +257,12 @@ impl CurvatureField {
             return self.clone();
         }
         let dbl = |x: &Plane, y: &Plane| -> (Plane, Plane) {
-            let c = Plane {
+            let plane = |f: fn(f32, f32) -> f32| Plane {
                 width: self.width,
                 height: self.height,
-                data: x.data.iter().zip(&y.data).map(|(a, b)| a * a - b * b).collect(),
+                data: x.data.par_iter().zip(&y.data).map(|(&a, &b)| f(a, b)).collect(),
             };
-            let s = Plane {
-                width: self.width,
-                height: self.height,
-                data: x.data.iter().zip(&y.data).map(|(a, b)| 2.0 * a * b).collect(),
-            };
-            (c, s)
+            (plane(|a, b| a * a - b * b), plane(|a, b| 2.0 * a * b))
         };
         let (c1, s1) = dbl(&self.e1x, &self.e1y);
         let (c2, s2) = dbl(&self.e2x, &self.e2y);
@@ -276,19 +282,13 @@ impl CurvatureField {
             up.extend(upsample(chunk, &self.weight, self.factor, width, height));
         }
         let undouble = |c: &Plane, s: &Plane| -> (Plane, Plane) {
-            let ang: Vec<f32> = c.data.iter().zip(&s.data).map(|(c, s)| 0.5 * s.atan2(*c)).collect();
-            (
-                Plane {
-                    width,
-                    height,
-                    data: ang.iter().map(|a| a.cos()).collect(),
-                },
-                Plane {
-                    width,
-                    height,
-                    data: ang.iter().map(|a| a.sin()).collect(),
-                },
-            )
+            let half: Vec<[f32; 2]> = c.data.par_iter().zip(&s.data).map(|(&c, &s)| half_angle(c, s)).collect();
+            let plane = |k: usize| Plane {
+                width,
+                height,
+                data: half.par_iter().map(|v| v[k]).collect(),
+            };
+            (plane(0), plane(1))
         };
         let (e1x, e1y) = undouble(&up[5], &up[6]);
         let (e2x, e2y) = undouble(&up[7], &up[8]);
@@ -325,6 +325,21 @@ impl CurvatureField {
 mod tests {
     use super::*;
     use crate::rgbn::filter::{Gradient, NZ_MIN};
+
+    #[test]
+    fn half_angle_matches_atan2() {
+        for k in 0..3600 {
+            let t = (k as f32 - 1800.0) * 0.1f32.to_radians();
+            let (c, s) = (2.5 * t.cos(), 2.5 * t.sin());
+            let a = 0.5 * s.atan2(c);
+            let got = half_angle(c, s);
+            // Line fields: v and -v are the same direction.
+            let dot = got[0] * a.cos() + got[1] * a.sin();
+            assert!(dot.abs() > 1.0 - 1e-5, "θ = {t}: {got:?} vs {a}");
+            assert!((got[0] * got[0] + got[1] * got[1] - 1.0).abs() < 1e-5);
+        }
+        assert_eq!(half_angle(0.0, 0.0), [1.0, 0.0]);
+    }
     use crate::rgbn::synthetic;
 
     fn field(rgbn: &crate::rgbn::Rgbn, sigma: f32) -> CurvatureField {

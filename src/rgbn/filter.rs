@@ -7,6 +7,8 @@
 //! smoothing a sphere gives a (slightly blunter) sphere, not a flattened disc. Near
 //! silhouettes `n_z → 0` and `(p, q)` explodes, so `n_z` is clamped to `nz_min` first.
 
+use rayon::prelude::*;
+
 use super::plane::{smooth_weighted, Plane, Smoothed};
 use super::Rgbn;
 
@@ -56,9 +58,11 @@ impl Gradient {
                 (0.0, 0.0)
             }
         };
+        let (p, q): (Vec<f32>, Vec<f32>) = (0..width * height).into_par_iter().map(g).unzip();
+        let plane = |data| Plane { width, height, data };
         Self {
-            p: Plane::from_fn(width, height, |i| g(i).0),
-            q: Plane::from_fn(width, height, |i| g(i).1),
+            p: plane(p),
+            q: plane(q),
             weight: mask_plane(width, height, mask),
         }
     }
@@ -74,6 +78,7 @@ impl Gradient {
     /// Unit normals, zero outside the mask (`mask` is the full-resolution mask).
     pub fn normals(&self, mask: &[bool]) -> Vec<[f32; 3]> {
         (0..self.p.data.len())
+            .into_par_iter()
             .map(|i| {
                 if mask[i] {
                     normal_of_gradient(self.p.data[i], self.q.data[i])
@@ -92,17 +97,26 @@ impl Gradient {
 
     /// The foreshortening-corrected Gaussian at σ, at full resolution.
     pub fn smooth_full(&self, sigma_px: f32) -> Gradient {
-        let s = self.smooth(sigma_px);
+        self.full_of(&self.smooth(sigma_px))
+    }
+
+    /// A smoothing of this gradient ([`Gradient::smooth`]) at full resolution and zero
+    /// outside its mask, for callers that need both the decimated and the full field.
+    pub fn full_of(&self, s: &Smoothed) -> Gradient {
         let mut full = s.full(self.width(), self.height()).into_iter();
         let zero = || Plane::new(self.width(), self.height());
         let mut p = full.next().unwrap_or_else(zero);
         let mut q = full.next().unwrap_or_else(zero);
-        for i in 0..p.data.len() {
-            if self.weight.data[i] <= 0.0 {
-                p.data[i] = 0.0;
-                q.data[i] = 0.0;
-            }
-        }
+        p.data
+            .par_iter_mut()
+            .zip(q.data.par_iter_mut())
+            .zip(self.weight.data.par_iter())
+            .for_each(|((p, q), &w)| {
+                if w <= 0.0 {
+                    *p = 0.0;
+                    *q = 0.0;
+                }
+            });
         Gradient {
             p,
             q,

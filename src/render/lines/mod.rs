@@ -108,7 +108,7 @@ pub fn suggestive_ink(ctx: &Ctx<'_>) -> Ink {
     let g = Gradient::from_rgbn(ctx.rgbn, NZ_MIN);
     let sm = g.smooth(p.suggestive_sigma_px);
     let curv = CurvatureField::from_smoothed(&sm).full(w, h);
-    let normals = g.smooth_full(p.suggestive_sigma_px).normals(&ctx.rgbn.mask);
+    let normals = g.full_of(&sm).normals(&ctx.rgbn.mask);
     let s = suggestive::object_space(
         ctx.rgbn,
         &curv,
