@@ -13,7 +13,7 @@
 
 use rayon::prelude::*;
 
-use super::canvas::{display_albedo, dot3, lerp3, Canvas};
+use super::canvas::{display_albedo, lerp3, Canvas};
 use super::params::{Colour, Numbers};
 use super::Ctx;
 use crate::rgbn::filter::{Gradient, NZ_MIN};
@@ -106,6 +106,7 @@ impl ExaggeratedParams {
 /// The reference for the vectorised rows of [`exaggerated_terms`].
 #[cfg(test)]
 fn tangent_light(l: [f32; 3], n: [f32; 3]) -> Option<[f32; 3]> {
+    use super::canvas::dot3;
     let d = dot3(l, n);
     let t = [l[0] - d * n[0], l[1] - d * n[1], l[2] - d * n[2]];
     let len = dot3(t, t).sqrt();
@@ -256,6 +257,7 @@ pub fn exaggerated(ctx: &Ctx<'_>, p: &ExaggeratedParams) -> Canvas {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::canvas::dot3;
 
     #[test]
     fn weights_include_the_base_coat_and_sum_to_one() {

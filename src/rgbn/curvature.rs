@@ -282,7 +282,12 @@ impl CurvatureField {
             up.extend(upsample(chunk, &self.weight, self.factor, width, height));
         }
         let undouble = |c: &Plane, s: &Plane| -> (Plane, Plane) {
-            let half: Vec<[f32; 2]> = c.data.par_iter().zip(&s.data).map(|(&c, &s)| half_angle(c, s)).collect();
+            let half: Vec<[f32; 2]> = c
+                .data
+                .par_iter()
+                .zip(&s.data)
+                .map(|(&c, &s)| half_angle(c, s))
+                .collect();
             let plane = |k: usize| Plane {
                 width,
                 height,
