@@ -56,15 +56,6 @@ pub struct Guide {
     pub data: Vec<f32>,
 }
 
-/// Colour of `rgbn` normalised to a display white: linear RGB divided by `white`.
-fn display_albedo(rgbn: &Rgbn, white: f32) -> Vec<[f32; 3]> {
-    let inv = 1.0 / white.max(1e-6);
-    rgbn.albedo
-        .par_iter()
-        .map(|a| a.map(|v| if v.is_finite() { (v * inv).clamp(0.0, 4.0) } else { 0.0 }))
-        .collect()
-}
-
 impl Guide {
     /// The guide for `rgbn` with albedo white point `white` (see `render::white_point`).
     pub fn new(rgbn: &Rgbn, params: &BilateralParams, white: f32) -> Self {
@@ -74,25 +65,31 @@ impl Guide {
         let n = rgbn.pixels();
         let (w, h) = (rgbn.width, rgbn.height);
         let sm = params.guide_smooth_px;
-        let normals: Vec<[f32; 3]> = if use_n && sm > 0.0 {
-            Gradient::from_rgbn(rgbn, NZ_MIN).smooth_full(sm).normals(&rgbn.mask)
-        } else {
-            rgbn.normal.clone()
+        // Without pre-smoothing the guide is built in one pass straight from the pixels.
+        let smoothed_normals: Option<Vec<[f32; 3]>> =
+            (use_n && sm > 0.0).then(|| Gradient::from_rgbn(rgbn, NZ_MIN).smooth_full(sm).normals(&rgbn.mask));
+        let normals = smoothed_normals.as_deref().unwrap_or(&rgbn.normal);
+        let inv_white = 1.0 / white.max(1e-6);
+        let lab_of = |i: usize| {
+            let a = rgbn.albedo[i].map(|v| {
+                if v.is_finite() {
+                    (v * inv_white).clamp(0.0, 4.0)
+                } else {
+                    0.0
+                }
+            });
+            lab_from_linear_rgb(a)
         };
-        let lab: Vec<[f32; 3]> = if use_c {
-            let alb = display_albedo(rgbn, white);
-            let lab: Vec<[f32; 3]> = alb.par_iter().map(|&c| lab_from_linear_rgb(c)).collect();
-            if sm > 0.0 {
-                let planes: Vec<Plane> = (0..3).map(|c| Plane::from_fn(w, h, |i| lab[i][c])).collect();
-                let wt = super::filter::mask_plane(w, h, &rgbn.mask);
-                let s = super::plane::smooth_weighted(&planes, &wt, sm).full(w, h);
-                (0..n).map(|i| [s[0].data[i], s[1].data[i], s[2].data[i]]).collect()
-            } else {
-                lab
-            }
-        } else {
-            Vec::new()
-        };
+        let smoothed_lab: Option<Vec<[f32; 3]>> = (use_c && sm > 0.0).then(|| {
+            let lab: Vec<[f32; 3]> = (0..n).into_par_iter().map(lab_of).collect();
+            let planes: Vec<Plane> = (0..3).map(|c| Plane::from_fn(w, h, |i| lab[i][c])).collect();
+            let wt = super::filter::mask_plane(w, h, &rgbn.mask);
+            let s = super::plane::smooth_weighted(&planes, &wt, sm).full(w, h);
+            (0..n)
+                .into_par_iter()
+                .map(|i| [s[0].data[i], s[1].data[i], s[2].data[i]])
+                .collect()
+        });
         let mut data = vec![0.0f32; n * dims];
         data.par_chunks_mut(dims.max(1)).enumerate().for_each(|(i, g)| {
             if dims == 0 || !rgbn.mask[i] {
@@ -100,14 +97,14 @@ impl Guide {
             }
             let mut k = 0;
             if use_c {
-                for c in 0..3 {
-                    g[k] = lab[i][c] / params.sigma_colour_lab;
+                let lab = smoothed_lab.as_ref().map_or_else(|| lab_of(i), |l| l[i]);
+                for v in lab {
+                    g[k] = v / params.sigma_colour_lab;
                     k += 1;
                 }
             }
             if use_n {
-                for c in 0..3 {
-                    let v = normals[i][c];
+                for v in normals[i] {
                     g[k] = if v.is_finite() { v / params.sigma_normal } else { 0.0 };
                     k += 1;
                 }
@@ -190,19 +187,20 @@ pub fn joint_bilateral_fast(channels: &[Plane], weight: &Plane, guide: &Guide, s
 /// The domain transform of `channels` with per-pixel `weight`; zero outside the mask.
 pub fn domain_transform_only(channels: &[Plane], weight: &Plane, guide: &Guide, sigma_spatial_px: f32) -> Vec<Plane> {
     let (w, h) = (channels[0].width, channels[0].height);
-    let mask: Vec<bool> = weight.data.iter().map(|&v| v > 0.0).collect();
+    let mask: Vec<bool> = weight.data.par_iter().map(|&v| v > 0.0).collect();
     let mask = &mask;
     let d = DomainDistances::new(w, h, &guide.data, guide.dims, mask, sigma_spatial_px);
     let mut out: Vec<Plane> = channels
         .iter()
-        .map(|c| {
-            let mut p = c.clone();
-            p.data.iter_mut().zip(mask).for_each(|(v, &m)| {
-                if !m || !v.is_finite() {
-                    *v = 0.0;
-                }
-            });
-            p
+        .map(|c| Plane {
+            width: w,
+            height: h,
+            data: c
+                .data
+                .par_iter()
+                .zip(mask.par_iter())
+                .map(|(&v, &m)| if m && v.is_finite() { v } else { 0.0 })
+                .collect(),
         })
         .collect();
     domain_transform::filter(&mut out, weight, &d, sigma_spatial_px);
@@ -253,6 +251,7 @@ pub fn bilateral_normals(rgbn: &Rgbn, params: &BilateralParams, white: f32, meth
         Method::Brute => joint_bilateral_brute(&ch, &weight, &guide, params.sigma_spatial_px),
     };
     (0..rgbn.pixels())
+        .into_par_iter()
         .map(|i| {
             if rgbn.mask[i] {
                 normal_of_gradient(f[0].data[i], f[1].data[i])
@@ -286,6 +285,7 @@ pub fn bilateral_albedo(rgbn: &Rgbn, params: &BilateralParams, white: f32, metho
         Method::Brute => joint_bilateral_brute(&ch, &weight, &guide, params.sigma_spatial_px),
     };
     (0..rgbn.pixels())
+        .into_par_iter()
         .map(|i| {
             if rgbn.mask[i] {
                 [f[0].data[i], f[1].data[i], f[2].data[i]]

@@ -401,25 +401,18 @@ impl Windowed {
             .zip(step.par_chunks(w))
             .for_each(|(o, s)| near_1d(s, o, band));
         let mut out = vec![false; w * h];
-        let mut last = vec![usize::MAX; w];
-        for y in 0..h {
-            for x in 0..w {
-                if near[y * w + x] {
-                    last[x] = y;
+        out.par_chunks_mut(w).enumerate().for_each(|(y, o)| {
+            let (lo, hi) = (y.saturating_sub(band), (y + band).min(h - 1));
+            o.copy_from_slice(&near[lo * w..(lo + 1) * w]);
+            for yy in lo + 1..=hi {
+                for (a, &b) in o.iter_mut().zip(&near[yy * w..(yy + 1) * w]) {
+                    *a |= b;
                 }
-                out[y * w + x] = last[x] != usize::MAX && y - last[x] <= band;
             }
-        }
-        let mut next = vec![usize::MAX; w];
-        for y in (0..h).rev() {
-            for x in 0..w {
-                if near[y * w + x] {
-                    next[x] = y;
-                }
-                let hit = next[x] != usize::MAX && next[x] - y <= band;
-                out[y * w + x] = (out[y * w + x] || hit) && p.weight[at(y, x)] > 0.0;
+            for (x, a) in o.iter_mut().enumerate() {
+                *a &= p.weight[at(y, x)] > 0.0;
             }
-        }
+        });
         out
     }
 

@@ -76,10 +76,15 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
     let (w, h) = (d.width, d.height);
     let mut planes: Vec<Plane> = channels
         .iter()
-        .map(|c| {
-            let mut p = c.clone();
-            p.data.iter_mut().zip(&weight.data).for_each(|(v, wt)| *v *= wt);
-            p
+        .map(|c| Plane {
+            width: w,
+            height: h,
+            data: c
+                .data
+                .par_iter()
+                .zip(weight.data.par_iter())
+                .map(|(v, wt)| v * wt)
+                .collect(),
         })
         .collect();
     planes.push(weight.clone());
