@@ -18,7 +18,7 @@
 
 use rayon::prelude::*;
 
-use super::plane::{transpose, Plane};
+use super::plane::{transpose, transpose_into, Plane};
 
 /// Distance across a mask edge: large enough that `a^d` underflows to 0.
 const CUT: f32 = 1.0e4;
@@ -103,6 +103,7 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
     // Even iterations run columns first, so that consecutive column passes share one
     // transposition (a third of the transposes, which cost as much as the boxes).
     let mut transposed = false;
+    let mut spare: Vec<Plane> = Vec::new();
     for it in 1..=PASSES {
         let n = PASSES as i32;
         let sigma_i = sigma_spatial_px.max(0.0) * 3f32.sqrt() * 2f32.powi(n - it as i32) / (4f32.powi(n) - 1.0).sqrt();
@@ -110,7 +111,7 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
         let order = if it % 2 == 1 { [false, true] } else { [true, false] };
         for columns in order {
             if columns != transposed {
-                planes = planes.iter().map(transpose).collect();
+                transpose_all(&mut planes, &mut spare);
                 transposed = columns;
             }
             if columns {
@@ -121,7 +122,7 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
         }
     }
     if transposed {
-        planes = planes.iter().map(transpose).collect();
+        transpose_all(&mut planes, &mut spare);
     }
     let sw = planes.pop().unwrap_or_else(|| Plane::new(w, h));
     for (c, p) in channels.iter_mut().zip(planes) {
@@ -134,6 +135,19 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
             });
     }
     sw
+}
+
+/// Transpose every plane, through `spare` buffers that are reused from one call to the next.
+fn transpose_all(planes: &mut Vec<Plane>, spare: &mut Vec<Plane>) {
+    spare.resize_with(planes.len(), || Plane {
+        width: 0,
+        height: 0,
+        data: Vec::new(),
+    });
+    for (p, s) in planes.iter().zip(spare.iter_mut()) {
+        transpose_into(p, s);
+    }
+    std::mem::swap(planes, spare);
 }
 
 /// Transformed-domain coordinate of every pixel along its row (`d` joins a pixel to the

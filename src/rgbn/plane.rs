@@ -440,26 +440,41 @@ impl Smoothed {
 
 /// Transpose a plane (rows become columns), so column passes can run as row passes.
 pub fn transpose(p: &Plane) -> Plane {
+    let mut out = Plane {
+        width: 0,
+        height: 0,
+        data: Vec::new(),
+    };
+    transpose_into(p, &mut out);
+    out
+}
+
+/// [`transpose`] into `out`, reusing its buffer when it is already the right size: a
+/// filter that transposes back and forth then touches fresh memory (page faults and
+/// kernel zeroing, as costly as the copy itself) only once.
+pub fn transpose_into(p: &Plane, out: &mut Plane) {
     let (w, h) = (p.width, p.height);
     const B: usize = 32;
-    let mut out = vec![0.0f32; w * h];
-    out.par_chunks_mut(h.max(1) * B).enumerate().for_each(|(bx, chunk)| {
-        let x0 = bx * B;
-        let x1 = (x0 + B).min(w);
-        for y0 in (0..h).step_by(B) {
-            let y1 = (y0 + B).min(h);
-            for x in x0..x1 {
-                for y in y0..y1 {
-                    chunk[(x - x0) * h + y] = p.data[y * w + x];
+    if out.data.len() != w * h {
+        out.data = vec![0.0f32; w * h];
+    }
+    out.width = h;
+    out.height = w;
+    out.data
+        .par_chunks_mut(h.max(1) * B)
+        .enumerate()
+        .for_each(|(bx, chunk)| {
+            let x0 = bx * B;
+            let x1 = (x0 + B).min(w);
+            for y0 in (0..h).step_by(B) {
+                let y1 = (y0 + B).min(h);
+                for x in x0..x1 {
+                    for y in y0..y1 {
+                        chunk[(x - x0) * h + y] = p.data[y * w + x];
+                    }
                 }
             }
-        }
-    });
-    Plane {
-        width: h,
-        height: w,
-        data: out,
-    }
+        });
 }
 
 #[cfg(test)]
