@@ -13,6 +13,8 @@
 //! Depth is in pixels towards the camera (y up), up to an additive constant per
 //! connected component; [`poisson`] sets the mean over each solve to zero.
 
+use std::borrow::Cow;
+
 use rayon::prelude::*;
 use rustfft::num_complex::Complex32;
 
@@ -25,22 +27,24 @@ pub fn depth_from_normals(rgbn: &Rgbn) -> Plane {
     poisson(&Gradient::from_rgbn(rgbn, NZ_MIN), &rgbn.mask)
 }
 
-/// One level of the cascade: gradients in depth-px per coarse pixel, mask, and spacing.
-struct Problem {
+/// One level of the cascade: gradients in depth-px per coarse pixel, and mask. The finest
+/// level borrows the caller's planes.
+struct Problem<'a> {
     w: usize,
     h: usize,
-    p: Vec<f32>,
-    q: Vec<f32>,
-    mask: Vec<bool>,
+    p: Cow<'a, [f32]>,
+    q: Cow<'a, [f32]>,
+    mask: Cow<'a, [bool]>,
 }
 
-impl Problem {
-    fn coarsen(&self) -> Problem {
+impl Problem<'_> {
+    fn coarsen(&self) -> Problem<'static> {
         let (w, h) = (self.w.div_ceil(2), self.h.div_ceil(2));
         let mut p = vec![0.0; w * h];
         let mut q = vec![0.0; w * h];
         let mut mask = vec![false; w * h];
-        for y in 0..h {
+        // Rows of the coarse level are independent.
+        let row = |y: usize, pr: &mut [f32], qr: &mut [f32], mr: &mut [bool]| {
             for x in 0..w {
                 let (mut sp, mut sq, mut n) = (0.0, 0.0, 0);
                 for (xx, yy) in [
@@ -58,87 +62,67 @@ impl Problem {
                 // A coarse pixel is in the mask when most of its fine pixels are; the slope
                 // per coarse pixel is twice the slope per fine pixel.
                 if n >= 2 {
-                    let i = y * w + x;
-                    mask[i] = true;
-                    p[i] = 2.0 * sp / n as f32;
-                    q[i] = 2.0 * sq / n as f32;
+                    mr[x] = true;
+                    pr[x] = 2.0 * sp / n as f32;
+                    qr[x] = 2.0 * sq / n as f32;
                 }
             }
-        }
-        Problem { w, h, p, q, mask }
-    }
-
-    /// Right-hand side of the normal equations L z = b.
-    fn rhs(&self) -> Vec<f64> {
-        let (w, h) = (self.w, self.h);
-        let mut b = vec![0.0f64; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                if !self.mask[i] {
-                    continue;
-                }
-                if x + 1 < w && self.mask[i + 1] {
-                    let g = 0.5 * f64::from(self.p[i] + self.p[i + 1]);
-                    b[i] -= g;
-                    b[i + 1] += g;
-                }
-                if y + 1 < h && self.mask[i + w] {
-                    // Going down a row is going -1 in y.
-                    let g = -0.5 * f64::from(self.q[i] + self.q[i + w]);
-                    b[i] -= g;
-                    b[i + w] += g;
-                }
-            }
-        }
-        b
-    }
-
-    fn degree(&self, i: usize) -> f64 {
-        let (w, x, y) = (self.w, i % self.w, i / self.w);
-        let mut d = 0;
-        if x > 0 && self.mask[i - 1] {
-            d += 1;
-        }
-        if x + 1 < w && self.mask[i + 1] {
-            d += 1;
-        }
-        if y > 0 && self.mask[i - w] {
-            d += 1;
-        }
-        if y + 1 < self.h && self.mask[i + w] {
-            d += 1;
-        }
-        f64::from(d)
-    }
-
-    /// (L + εI) z over the mask.
-    fn apply(&self, z: &[f64], out: &mut [f64]) {
-        let (w, h) = (self.w, self.h);
-        let one = |(i, o): (usize, &mut f64)| {
-            if !self.mask[i] {
-                *o = 0.0;
-                return;
-            }
-            let (x, y) = (i % w, i / w);
-            let mut acc = EPS * z[i];
-            for (ok, j) in [
-                (x > 0, i.wrapping_sub(1)),
-                (x + 1 < w, i + 1),
-                (y > 0, i.wrapping_sub(w)),
-                (y + 1 < h, i + w),
-            ] {
-                if ok && self.mask[j] {
-                    acc += z[i] - z[j];
-                }
-            }
-            *o = acc;
         };
-        if out.len() >= PAR_MIN {
-            out.par_iter_mut().enumerate().for_each(one);
-        } else {
-            out.iter_mut().enumerate().for_each(one);
+        p.par_chunks_mut(w)
+            .zip(q.par_chunks_mut(w))
+            .zip(mask.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(y, ((pr, qr), mr))| row(y, pr, qr, mr));
+        Problem {
+            w,
+            h,
+            p: Cow::Owned(p),
+            q: Cow::Owned(q),
+            mask: Cow::Owned(mask),
         }
+    }
+
+    /// Per-pixel in-mask neighbours as bits (1 left, 2 right, 4 up, 8 down, 16 the pixel
+    /// itself); 0 outside the mask.
+    fn neighbour_bits(&self) -> Vec<u8> {
+        let (w, h, mask) = (self.w, self.h, &self.mask);
+        let mut bits = vec![0u8; w * h];
+        bits.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+            for (x, b) in row.iter_mut().enumerate() {
+                let i = y * w + x;
+                if mask[i] {
+                    *b = 16
+                        | u8::from(x > 0 && mask[i - 1])
+                        | u8::from(x + 1 < w && mask[i + 1]) << 1
+                        | u8::from(y > 0 && mask[i - w]) << 2
+                        | u8::from(y + 1 < h && mask[i + w]) << 3;
+                }
+            }
+        });
+        bits
+    }
+
+    /// Right-hand side of the normal equations L z = b at pixel `i` (with bits `b`):
+    /// each in-mask pair's mean slope, gathered in the order a raster scatter adds it.
+    fn rhs_at(&self, i: usize, b: u8) -> f64 {
+        let w = self.w;
+        // Going down a row is going -1 in y.
+        let g_down = |j: usize| -0.5 * f64::from(self.q[j] + self.q[j + w]);
+        let g_right = |j: usize| 0.5 * f64::from(self.p[j] + self.p[j + 1]);
+        let mut s = 0.0;
+        if b & 4 != 0 {
+            s += g_down(i - w);
+        }
+        if b & 1 != 0 {
+            s += g_right(i - 1);
+        }
+        if b & 2 != 0 {
+            s -= g_right(i);
+        }
+        if b & 8 != 0 {
+            s -= g_down(i);
+        }
+        s
     }
 }
 
@@ -149,143 +133,294 @@ const EPS: f64 = 1e-7;
 /// rayon's synchronisation (the coarse levels run thousands of tiny iterations).
 const PAR_MIN: usize = 1 << 16;
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    if a.len() >= PAR_MIN {
-        a.par_iter().zip(b).map(|(x, y)| x * y).sum()
-    } else {
-        a.iter().zip(b).map(|(x, y)| x * y).sum()
+/// Rows per task of the fused stencil pass: big enough to amortise the two halo rows, small
+/// enough that the block's new direction is still in cache when A·d reads it.
+const BLOCK_PX: usize = 16 * 1024;
+
+/// Jacobi preconditioner 1 / (degree + ε) by neighbour bits; 0 outside the mask (bits 0).
+/// A table, not a division per pixel and pass (the division dominated the vector passes).
+const INV_DIAG: [f32; 32] = {
+    let mut t = [0.0f32; 32];
+    let mut b = 16;
+    while b < 32 {
+        let deg = (b & 1) + ((b >> 1) & 1) + ((b >> 2) & 1) + ((b >> 3) & 1);
+        t[b] = (1.0 / (deg as f64 + EPS)) as f32;
+        b += 1;
+    }
+    t
+};
+
+#[inline(always)]
+fn inv_diag(b: u8) -> f32 {
+    INV_DIAG[usize::from(b & 31)]
+}
+
+/// Σ a·b in f64 over 8 independent lanes (so the loop vectorises).
+fn dot_lanes(a: &[f32], b: &[f32]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += f64::from(x[k]) * f64::from(y[k]);
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| f64::from(*x) * f64::from(*y)).sum();
+    acc.iter().sum::<f64>() + tail
+}
+
+/// One row of `(L + εI) c`: `up`/`dn` are the rows above and below (any row where there
+/// is none: the bits mask them out). Outside the mask `c` is 0, so is the result.
+fn stencil_row(bits: &[u8], up: &[f32], c: &[f32], dn: &[f32], out: &mut [f32]) {
+    let w = c.len();
+    let eps = EPS as f32;
+    let m = |b: u8, k: u32| f32::from((b >> k) & 1);
+    let one = |b: u8, ci: f32, l: f32, r: f32, u: f32, d: f32| {
+        eps * ci + m(b, 0) * (ci - l) + m(b, 1) * (ci - r) + m(b, 2) * (ci - u) + m(b, 3) * (ci - d)
+    };
+    if w == 1 {
+        out[0] = one(bits[0], c[0], 0.0, 0.0, up[0], dn[0]);
+        return;
+    }
+    out[0] = one(bits[0], c[0], 0.0, c[1], up[0], dn[0]);
+    out[w - 1] = one(bits[w - 1], c[w - 1], c[w - 2], 0.0, up[w - 1], dn[w - 1]);
+    let n = w - 2;
+    let (l, cc, r) = (&c[..n], &c[1..=n], &c[2..]);
+    let (u, d, b, o) = (&up[1..=n], &dn[1..=n], &bits[1..=n], &mut out[1..=n]);
+    for k in 0..n {
+        o[k] = one(b[k], cc[k], l[k], r[k], u[k], d[k]);
     }
 }
 
-/// Per-pixel in-mask neighbours as bits (1 left, 2 right, 4 up, 8 down, 16 the pixel
-/// itself); 0 outside the mask.
-fn neighbour_bits(pr: &Problem) -> Vec<u8> {
-    let (w, h) = (pr.w, pr.h);
-    (0..w * h)
-        .map(|i| {
-            if !pr.mask[i] {
-                return 0;
-            }
-            let (x, y) = (i % w, i / w);
-            16 | u8::from(x > 0 && pr.mask[i - 1])
-                | u8::from(x + 1 < w && pr.mask[i + 1]) << 1
-                | u8::from(y > 0 && pr.mask[i - w]) << 2
-                | u8::from(y + 1 < h && pr.mask[i + w]) << 3
-        })
-        .collect()
+/// `out = (L + εI) c` over rows `y0..y0 + out.len() / w` of the grid, with the rows
+/// of `c` just outside the block given as `above` / `below`, and returns `c·out`.
+fn stencil_block(
+    bits: &[u8],
+    w: usize,
+    h: usize,
+    y0: usize,
+    c: &[f32],
+    above: Option<&[f32]>,
+    below: Option<&[f32]>,
+    out: &mut [f32],
+) -> f64 {
+    let rows = out.len() / w;
+    let mut s = 0.0;
+    for (k, o) in out.chunks_mut(w).enumerate() {
+        let y = y0 + k;
+        let cur = &c[k * w..(k + 1) * w];
+        let up = if k > 0 {
+            &c[(k - 1) * w..k * w]
+        } else {
+            above.unwrap_or(cur)
+        };
+        let dn = if k + 1 < rows {
+            &c[(k + 1) * w..(k + 2) * w]
+        } else {
+            below.unwrap_or(cur)
+        };
+        debug_assert!(y < h);
+        stencil_row(&bits[y * w..(y + 1) * w], up, cur, dn, o);
+        s += dot_lanes(cur, o);
+    }
+    s
 }
 
-/// `out = (L + εI) z` from the neighbour bits, and returns `z·out` (one pass over memory).
-fn apply_dot(bits: &[u8], w: usize, z: &[f64], out: &mut [f64]) -> f64 {
-    let row = |(y, o): (usize, &mut [f64])| -> f64 {
-        let mut s = 0.0;
-        for (x, ov) in o.iter_mut().enumerate() {
+/// The new search direction `M⁻¹r + βd` of one row.
+fn direction_row(bits: &[u8], r: &[f32], d: &[f32], beta: f32, out: &mut [f32]) {
+    for (((o, b), r), d) in out.iter_mut().zip(bits).zip(r).zip(d) {
+        *o = inv_diag(*b) * r + beta * d;
+    }
+}
+
+fn rows_per_block(w: usize) -> usize {
+    (BLOCK_PX / w).max(1)
+}
+
+/// Runs `f` over matching row blocks of the three mutable planes (parallel on big grids)
+/// and sums its results.
+fn blocks3<F>(n: usize, w: usize, a: &mut [f32], b: &mut [f32], c: &mut [f32], f: F) -> f64
+where
+    F: Fn(usize, &mut [f32], &mut [f32], &mut [f32]) -> f64 + Sync,
+{
+    let ch = rows_per_block(w) * w;
+    if n >= PAR_MIN {
+        a.par_chunks_mut(ch)
+            .zip(b.par_chunks_mut(ch))
+            .zip(c.par_chunks_mut(ch))
+            .enumerate()
+            .map(|(k, ((a, b), c))| f(k * ch / w, a, b, c))
+            .sum()
+    } else {
+        a.chunks_mut(ch)
+            .zip(b.chunks_mut(ch))
+            .zip(c.chunks_mut(ch))
+            .enumerate()
+            .map(|(k, ((a, b), c))| f(k * ch / w, a, b, c))
+            .sum()
+    }
+}
+
+/// Jacobi-preconditioned conjugate gradients from the initial guess `z`.
+///
+/// Vectors are f32 (the depth itself is f32, and the few tens of iterations per level
+/// are far from f32's rounding floor), all sums are f64. Each iteration is two passes
+/// over memory: (1) r −= α·Ad with the sums for β and the stopping test, and (2) z += αd
+/// of the previous direction, the new direction d' = M⁻¹r + βd and A·d' with d'·Ad',
+/// block by block, so A·d' reads d' from cache. d' goes to a second buffer because a
+/// block's A·d' needs the rows next to it, which another thread is rewriting; those two
+/// rows are recomputed locally from r and d.
+fn cg(pr: &Problem<'_>, z: &mut [f32], max_iter: usize, rel_tol: f64) {
+    let (w, h) = (pr.w, pr.h);
+    let n = w * h;
+    let bits = pr.neighbour_bits();
+    let mut r = vec![0.0f32; n];
+    let mut d = vec![0.0f32; n];
+    // r = b − A z, d = M⁻¹ r; sums b·b, r·M⁻¹r, r·r.
+    let init = |y: usize, rr_: &mut [f32], dd: &mut [f32]| -> [f64; 3] {
+        let mut s = [0.0f64; 3];
+        for x in 0..w {
             let i = y * w + x;
             let b = bits[i];
             if b == 0 {
-                *ov = 0.0;
                 continue;
             }
-            let zi = z[i];
-            let mut acc = EPS * zi;
-            if b & 1 != 0 {
-                acc += zi - z[i - 1];
-            }
-            if b & 2 != 0 {
-                acc += zi - z[i + 1];
-            }
-            if b & 4 != 0 {
-                acc += zi - z[i - w];
-            }
-            if b & 8 != 0 {
-                acc += zi - z[i + w];
-            }
-            *ov = acc;
-            s += zi * acc;
+            let rhs = pr.rhs_at(i, b);
+            let zi = f64::from(z[i]);
+            // The neighbours' indices are only used where their bit is set.
+            let nb = |bit: u8, j: usize| if b & bit != 0 { zi - f64::from(z[j]) } else { 0.0 };
+            let az = EPS * zi + nb(1, i.wrapping_sub(1)) + nb(2, i + 1) + nb(4, i.wrapping_sub(w)) + nb(8, i + w);
+            let ri = (rhs - az) as f32;
+            rr_[x] = ri;
+            dd[x] = inv_diag(b) * ri;
+            s[0] += rhs * rhs;
+            s[1] += f64::from(ri) * f64::from(dd[x]);
+            s[2] += f64::from(ri) * f64::from(ri);
         }
         s
     };
-    if out.len() >= PAR_MIN {
-        out.par_chunks_mut(w).enumerate().map(row).sum()
-    } else {
-        out.chunks_mut(w).enumerate().map(row).sum()
-    }
-}
-
-/// Chunks of z, r (updated) and d, A·d, M⁻¹ (read) that one CG update pass visits.
-type UpdateChunks<'a> = ((&'a mut [f64], &'a mut [f64]), (&'a [f64], (&'a [f64], &'a [f64])));
-
-/// Jacobi-preconditioned conjugate gradients from the initial guess `z`. The vector
-/// updates of one iteration are fused into a single pass that also yields the next
-/// `r·M⁻¹r` and `r·r`.
-fn cg(pr: &Problem, z: &mut [f64], max_iter: usize, rel_tol: f64) {
-    let b = pr.rhs();
-    let n = z.len();
-    let bits = neighbour_bits(pr);
-    let inv_diag: Vec<f64> = (0..n)
-        .map(|i| if pr.mask[i] { 1.0 / (pr.degree(i) + EPS) } else { 0.0 })
-        .collect();
-    let mut az = vec![0.0; n];
-    pr.apply(z, &mut az);
-    let mut r: Vec<f64> = (0..n).map(|i| if pr.mask[i] { b[i] - az[i] } else { 0.0 }).collect();
-    let bnorm = dot(&b, &b).sqrt().max(1e-30);
-    let zr: Vec<f64> = r.iter().zip(&inv_diag).map(|(r, d)| r * d).collect();
-    let mut d = zr;
-    let mut rz = dot(&r, &d);
-    let mut rr = dot(&r, &r);
-    let mut ad = vec![0.0; n];
-    for _ in 0..max_iter {
+    let add3 = |a: [f64; 3], b: [f64; 3]| [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
+    let [bb, mut rz, mut rr] = r
+        .par_chunks_mut(w)
+        .zip(d.par_chunks_mut(w))
+        .enumerate()
+        .map(|(y, (a, b))| init(y, a, b))
+        .reduce(|| [0.0; 3], add3);
+    let bnorm = bb.sqrt().max(1e-30);
+    let mut ad = vec![0.0f32; n];
+    let mut d2 = vec![0.0f32; n];
+    let rpb = rows_per_block(w);
+    // A·d of the first direction.
+    let mut dad = {
+        let ch = rpb * w;
+        let f = |(k, o): (usize, &mut [f32])| {
+            let y0 = k * rpb;
+            let y1 = y0 + o.len() / w;
+            let above = (y0 > 0).then(|| &d[(y0 - 1) * w..y0 * w]);
+            let below = (y1 < h).then(|| &d[y1 * w..(y1 + 1) * w]);
+            stencil_block(&bits, w, h, y0, &d[y0 * w..y1 * w], above, below, o)
+        };
+        if n >= PAR_MIN {
+            ad.par_chunks_mut(ch).enumerate().map(f).sum()
+        } else {
+            ad.chunks_mut(ch).enumerate().map(f).sum::<f64>()
+        }
+    };
+    for it in 0..max_iter {
         if rr.sqrt() <= rel_tol * bnorm {
             break;
         }
-        let dad = apply_dot(&bits, pr.w, &d, &mut ad);
         if dad.is_nan() || dad <= 0.0 {
             break;
         }
         let alpha = rz / dad;
-        // z += αd; r −= α·Ad; and the sums for β and the stopping test.
-        let update = |((zc, rc), (dc, (adc, ic))): UpdateChunks<'_>| {
-            let (mut s_rz, mut s_rr) = (0.0f64, 0.0f64);
-            for k in 0..zc.len() {
-                zc[k] += alpha * dc[k];
-                rc[k] -= alpha * adc[k];
-                s_rz += rc[k] * rc[k] * ic[k];
-                s_rr += rc[k] * rc[k];
+        let a32 = alpha as f32;
+        // r −= α·Ad; r·M⁻¹r and r·r.
+        let upd_r = |(rc, (adc, bc)): (&mut [f32], (&[f32], &[u8]))| -> (f64, f64) {
+            let mut s_rz = [0.0f64; 8];
+            let mut s_rr = [0.0f64; 8];
+            let mut one = |k: usize, r: &mut f32, a: f32, b: u8| {
+                *r -= a32 * a;
+                let rv = f64::from(*r);
+                s_rr[k] += rv * rv;
+                s_rz[k] += rv * rv * f64::from(inv_diag(b));
+            };
+            let mut rch = rc.chunks_exact_mut(8);
+            let (ach, bch) = (adc.chunks_exact(8), bc.chunks_exact(8));
+            let (ar, br) = (ach.remainder(), bch.remainder());
+            for ((r8, a8), b8) in (&mut rch).zip(ach).zip(bch) {
+                for k in 0..8 {
+                    one(k, &mut r8[k], a8[k], b8[k]);
+                }
             }
-            (s_rz, s_rr)
+            for (k, r) in rch.into_remainder().iter_mut().enumerate() {
+                one(k, r, ar[k], br[k]);
+            }
+            (s_rz.iter().sum(), s_rr.iter().sum())
         };
         const CH: usize = 8192;
         let (rz_new, rr_new) = if n >= PAR_MIN {
-            z.par_chunks_mut(CH)
-                .zip(r.par_chunks_mut(CH))
-                .zip(d.par_chunks(CH).zip(ad.par_chunks(CH).zip(inv_diag.par_chunks(CH))))
-                .map(update)
+            r.par_chunks_mut(CH)
+                .zip(ad.par_chunks(CH).zip(bits.par_chunks(CH)))
+                .map(upd_r)
                 .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
         } else {
-            z.chunks_mut(CH)
-                .zip(r.chunks_mut(CH))
-                .zip(d.chunks(CH).zip(ad.chunks(CH).zip(inv_diag.chunks(CH))))
-                .map(update)
+            r.chunks_mut(CH)
+                .zip(ad.chunks(CH).zip(bits.chunks(CH)))
+                .map(upd_r)
                 .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1))
         };
         let beta = rz_new / rz.max(1e-300);
         rz = rz_new;
         rr = rr_new;
-        let upd_d = |(dc, (rc, ic)): (&mut [f64], (&[f64], &[f64]))| {
-            for k in 0..dc.len() {
-                dc[k] = rc[k] * ic[k] + beta * dc[k];
+        if it + 1 == max_iter || rr.sqrt() <= rel_tol * bnorm {
+            // Last step: only z += αd is left.
+            let upd = |(zc, dc): (&mut [f32], &[f32])| {
+                for (z, d) in zc.iter_mut().zip(dc) {
+                    *z += a32 * d;
+                }
+            };
+            if n >= PAR_MIN {
+                z.par_chunks_mut(CH).zip(d.par_chunks(CH)).for_each(upd);
+            } else {
+                z.chunks_mut(CH).zip(d.chunks(CH)).for_each(upd);
             }
-        };
-        if n >= PAR_MIN {
-            d.par_chunks_mut(CH)
-                .zip(r.par_chunks(CH).zip(inv_diag.par_chunks(CH)))
-                .for_each(upd_d);
-        } else {
-            d.chunks_mut(CH)
-                .zip(r.chunks(CH).zip(inv_diag.chunks(CH)))
-                .for_each(upd_d);
+            return;
         }
+        let b32 = beta as f32;
+        // z += αd; d' = M⁻¹r + βd; Ad'; d'·Ad'.
+        let (dd, rr_, bits_) = (&d, &r, &bits);
+        dad = blocks3(n, w, z, &mut d2, &mut ad, |y0, zc, dc, oc| {
+            let rows = dc.len() / w;
+            let y1 = y0 + rows;
+            let lo = y0 * w;
+            let m = zc.len();
+            for (z, d) in zc.iter_mut().zip(&dd[lo..lo + m]) {
+                *z += a32 * d;
+            }
+            for k in 0..rows {
+                let s = (y0 + k) * w..(y0 + k + 1) * w;
+                direction_row(
+                    &bits_[s.clone()],
+                    &rr_[s.clone()],
+                    &dd[s],
+                    b32,
+                    &mut dc[k * w..(k + 1) * w],
+                );
+            }
+            let halo = |y: usize| {
+                let mut row = vec![0.0f32; w];
+                let s = y * w..(y + 1) * w;
+                direction_row(&bits_[s.clone()], &rr_[s.clone()], &dd[s], b32, &mut row);
+                row
+            };
+            let above = (y0 > 0).then(|| halo(y0 - 1));
+            let below = (y1 < h).then(|| halo(y1));
+            stencil_block(bits_, w, h, y0, dc, above.as_deref(), below.as_deref(), oc)
+        });
+        std::mem::swap(&mut d, &mut d2);
     }
+    // max_iter == 0 or converged before the first step: nothing to add.
 }
 
 /// Masked least-squares integration of a gradient field (see the module docs).
@@ -294,9 +429,9 @@ pub fn poisson(g: &Gradient, mask: &[bool]) -> Plane {
     let mut levels = vec![Problem {
         w,
         h,
-        p: g.p.data.clone(),
-        q: g.q.data.clone(),
-        mask: mask.to_vec(),
+        p: Cow::Borrowed(&g.p.data),
+        q: Cow::Borrowed(&g.q.data),
+        mask: Cow::Borrowed(mask),
     }];
     while levels.last().is_some_and(|l| l.w.max(l.h) > 48) {
         let next = levels.last().map(Problem::coarsen);
@@ -304,7 +439,7 @@ pub fn poisson(g: &Gradient, mask: &[bool]) -> Plane {
             levels.push(n);
         }
     }
-    let mut z: Vec<f64> = Vec::new();
+    let mut z: Vec<f32> = Vec::new();
     let top = levels.len() - 1;
     for (k, pr) in levels.iter().enumerate().rev() {
         if z.is_empty() {
@@ -317,36 +452,49 @@ pub fn poisson(g: &Gradient, mask: &[bool]) -> Plane {
         let iters = if k == top { 500 } else { (24usize << k.min(3)).min(200) };
         cg(pr, &mut z, iters, 1e-6);
     }
-    let mut out = Plane::new(w, h);
-    let (mut s, mut n) = (0.0f64, 0usize);
-    for i in 0..w * h {
-        if mask[i] {
-            s += z[i];
-            n += 1;
-        }
-    }
+    let (s, n) = z
+        .par_chunks(8192)
+        .zip(mask.par_chunks(8192))
+        .map(|(zc, mc)| {
+            zc.iter()
+                .zip(mc)
+                .filter(|(_, m)| **m)
+                .fold((0.0f64, 0usize), |(s, n), (z, _)| (s + f64::from(*z), n + 1))
+        })
+        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     let mean = s / n.max(1) as f64;
-    for i in 0..w * h {
-        out.data[i] = if mask[i] { (z[i] - mean) as f32 } else { 0.0 };
+    Plane {
+        width: w,
+        height: h,
+        data: z
+            .par_iter()
+            .zip(mask.par_iter())
+            .map(|(z, m)| if *m { (f64::from(*z) - mean) as f32 } else { 0.0 })
+            .collect(),
     }
-    out
 }
 
 /// Bilinear interpolation of a coarse depth to the next finer level (depth units are the
-/// same at every level, so no rescaling), using only coarse pixels inside the mask.
-fn prolong(zc: &[f64], cw: usize, ch: usize, cmask: &[bool], fine: &Problem) -> Vec<f64> {
-    (0..fine.w * fine.h)
-        .into_par_iter()
-        .map(|i| {
-            if !fine.mask[i] {
-                return 0.0;
+/// same at every level, so no rescaling), using only coarse pixels inside the mask. The
+/// taps and weights of a fine column (row) are the same down the column (along the row),
+/// so they are computed once per column and per row.
+fn prolong(zc: &[f32], cw: usize, ch: usize, cmask: &[bool], fine: &Problem<'_>) -> Vec<f32> {
+    // Coarse taps (t0, t1) and the weight of t1 for fine coordinate `x` on an axis with
+    // `n` coarse samples.
+    let taps = |x: usize, n: usize| {
+        let u = ((x as f64 - 0.5) / 2.0).clamp(0.0, (n - 1) as f64);
+        let t0 = u.floor() as usize;
+        (t0, (t0 + 1).min(n - 1), u - t0 as f64)
+    };
+    let cols: Vec<(usize, usize, f64)> = (0..fine.w).map(|x| taps(x, cw)).collect();
+    let mut out = vec![0.0f32; fine.w * fine.h];
+    out.par_chunks_mut(fine.w).enumerate().for_each(|(y, row)| {
+        let (y0, y1, fy) = taps(y, ch);
+        let mrow = &fine.mask[y * fine.w..(y + 1) * fine.w];
+        for ((o, &m), &(x0, x1, fx)) in row.iter_mut().zip(mrow).zip(&cols) {
+            if !m {
+                continue;
             }
-            let (x, y) = (i % fine.w, i / fine.w);
-            let u = ((x as f64 - 0.5) / 2.0).clamp(0.0, (cw - 1) as f64);
-            let v = ((y as f64 - 0.5) / 2.0).clamp(0.0, (ch - 1) as f64);
-            let (x0, y0) = (u.floor() as usize, v.floor() as usize);
-            let (x1, y1) = ((x0 + 1).min(cw - 1), (y0 + 1).min(ch - 1));
-            let (fx, fy) = (u - x0 as f64, v - y0 as f64);
             let (mut s, mut sw) = (0.0, 0.0);
             for (xx, yy, wt) in [
                 (x0, y0, (1.0 - fx) * (1.0 - fy)),
@@ -356,17 +504,16 @@ fn prolong(zc: &[f64], cw: usize, ch: usize, cmask: &[bool], fine: &Problem) -> 
             ] {
                 let j = yy * cw + xx;
                 if cmask[j] {
-                    s += wt * zc[j];
+                    s += wt * f64::from(zc[j]);
                     sw += wt;
                 }
             }
             if sw > 0.0 {
-                s / sw
-            } else {
-                0.0
+                *o = (s / sw) as f32;
             }
-        })
-        .collect()
+        }
+    });
+    out
 }
 
 /// Frankot–Chellappa: the integrable surface closest to `(p, q)` in the Fourier sense,
