@@ -25,9 +25,11 @@ pub fn depth(ctx: &Ctx<'_>, p: &DepthParams) -> Canvas {
     if inside.is_empty() {
         return paint_masked(rgbn, ctx.paper, |_| [0.0; 3]);
     }
-    inside.sort_by(f32::total_cmp);
-    let lo = inside[inside.len() / 100];
-    let hi = inside[(inside.len() * 99) / 100];
+    // The 1st and 99th percentiles by selection (two partial partitions, not a sort of
+    // every depth in the mask).
+    let (i_lo, i_hi) = (inside.len() / 100, (inside.len() * 99) / 100);
+    let (_, &mut hi, _) = inside.select_nth_unstable_by(i_hi, f32::total_cmp);
+    let (_, &mut lo, _) = inside[..=i_hi].select_nth_unstable_by(i_lo, f32::total_cmp);
     let range = (hi - lo).max(1e-3);
     let far = [0.10, 0.16, 0.30];
     let near = [0.98, 0.86, 0.62];
