@@ -122,13 +122,40 @@ fn srgb_thresholds() -> &'static [f32; 255] {
     })
 }
 
-/// [`srgb_u8`] by table: the same code for every input.
+/// Bins of [`srgb_u8_fast`]'s index over linear 0..1: fine enough that a bin spans at
+/// most two codes even at the steep dark end (slope 12.92 · 255 / 4096 ≈ 0.8 code).
+const SRGB_BINS: usize = 4096;
+
+/// The code at the lower edge of every bin (exact: `k / SRGB_BINS` is a power-of-two
+/// fraction).
+fn srgb_bin_codes() -> &'static [u8; SRGB_BINS] {
+    static B: std::sync::OnceLock<[u8; SRGB_BINS]> = std::sync::OnceLock::new();
+    B.get_or_init(|| {
+        let t = srgb_thresholds();
+        let mut b = [0u8; SRGB_BINS];
+        for (k, slot) in b.iter_mut().enumerate() {
+            let v = k as f32 / SRGB_BINS as f32;
+            *slot = t.partition_point(|&x| x <= v) as u8;
+        }
+        b
+    })
+}
+
+/// [`srgb_u8`] by table: the same code for every input. The bin of the value gives a
+/// lower bound on its code and the thresholds are walked up from there (at most a step
+/// or two), instead of a binary search per channel.
 #[inline]
 pub fn srgb_u8_fast(linear: f32) -> u8 {
     if !linear.is_finite() || linear <= 0.0 {
         return srgb_u8(linear);
     }
-    srgb_thresholds().partition_point(|&t| t <= linear) as u8
+    let t = srgb_thresholds();
+    let k = ((linear * SRGB_BINS as f32) as usize).min(SRGB_BINS - 1);
+    let mut code = usize::from(srgb_bin_codes()[k]);
+    while code < t.len() && t[code] <= linear {
+        code += 1;
+    }
+    code as u8
 }
 
 impl Layer {
@@ -152,8 +179,8 @@ impl Layer {
 pub fn white_point(rgbn: &Rgbn) -> f32 {
     let mut v: Vec<f32> = rgbn
         .albedo
-        .iter()
-        .zip(&rgbn.mask)
+        .par_iter()
+        .zip(rgbn.mask.par_iter())
         .filter(|(_, &m)| m)
         .map(|(a, _)| a[0].max(a[1]).max(a[2]))
         .filter(|v| v.is_finite() && *v > 0.0)
@@ -242,6 +269,12 @@ mod tests {
         }
         for v in [f32::NAN, f32::INFINITY, -1.0, 0.0, 1.0, 2.0, 1e-30] {
             assert_eq!(srgb_u8_fast(v), srgb_u8(v), "{v}");
+        }
+        // Either side of every code boundary, one ulp apart.
+        for &t in srgb_thresholds() {
+            for v in [f32::from_bits(t.to_bits() - 1), t, f32::from_bits(t.to_bits() + 1)] {
+                assert_eq!(srgb_u8_fast(v), srgb_u8(v), "{v}");
+            }
         }
     }
 }
