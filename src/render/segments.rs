@@ -5,6 +5,8 @@
 use std::collections::BTreeMap;
 use std::str::FromStr;
 
+use rayon::prelude::*;
+
 use super::canvas::{dot3, lerp3, paint_masked, Canvas};
 use super::toon::ramp;
 use super::Ctx;
@@ -51,24 +53,44 @@ pub fn segmentation(ctx: &Ctx<'_>) -> Segmentation {
 
 /// Flat mean colour per region, softly shaded, with outlines.
 pub fn segments_style(ctx: &Ctx<'_>) -> Canvas {
-    let seg = segmentation(ctx);
-    let albedo = super::canvas::display_albedo(&ctx.rgbn.albedo, &ctx.rgbn.mask, ctx.white);
+    // The display albedo and the shading do not depend on the regions: they are made on
+    // the other core while the segmentation runs its serial merge loop. The canvas
+    // first holds each pixel's tone (or the paper outside the mask).
+    let (seg, (albedo, mut canvas)) = rayon::join(
+        || segmentation(ctx),
+        || {
+            rayon::join(
+                || super::canvas::display_albedo(&ctx.rgbn.albedo, &ctx.rgbn.mask, ctx.white),
+                || {
+                    paint_masked(ctx.rgbn, ctx.paper, |i| {
+                        let s = dot3(ctx.rgbn.normal[i], ctx.light).max(0.0);
+                        [0.55 + 0.45 * ramp(s, 2, 0.8); 3]
+                    })
+                },
+            )
+        },
+    );
     let means = seg.mean_per_segment(&albedo);
+    drop(albedo);
     let outline = ctx.params.segments.outline.clamp(0.0, 1.0);
-    paint_masked(ctx.rgbn, ctx.paper, |i| {
+    canvas.rgb.par_iter_mut().enumerate().for_each(|(i, px)| {
+        if !ctx.rgbn.mask[i] {
+            return;
+        }
         let l = seg.labels[i];
         if l == NO_SEGMENT {
-            return ctx.paper;
+            *px = ctx.paper;
+            return;
         }
-        let s = dot3(ctx.rgbn.normal[i], ctx.light).max(0.0);
-        let tone = 0.55 + 0.45 * ramp(s, 2, 0.8);
+        let tone = px[0];
         let c = means[l as usize].map(|v| v * tone);
-        if outline > 0.0 && seg.is_boundary(i) {
+        *px = if outline > 0.0 && seg.is_boundary(i) {
             lerp3(c, [0.02; 3], outline)
         } else {
             c
-        }
-    })
+        };
+    });
+    canvas
 }
 
 /// Which style each segment gets; `*` covers the segments not named.
