@@ -200,7 +200,7 @@ fn box_rows_joint(planes: &mut [Plane], ct: &[f64], row_len: usize, radius: f32)
         |(windows, prefix), (rows, c)| {
             let n = c.len();
             // The bounds depend only on the coordinates: found once for every plane.
-            windows.clear();
+            windows.resize(n, Window::default());
             let overlap =
                 |i: usize, a: f64, b: f64| -> f64 { ((c[i] + 0.5).min(b) - (c[i] - 0.5).max(a)).clamp(0.0, 1.0) };
             let (mut lo, mut hi) = (0usize, 0usize);
@@ -215,7 +215,7 @@ fn box_rows_joint(planes: &mut [Plane], ct: &[f64], row_len: usize, radius: f32)
                 while hi + 1 < n && c[hi + 1] - 0.5 < b {
                     hi += 1;
                 }
-                windows.push(if lo == hi {
+                windows[x] = if lo == hi {
                     Window {
                         lo,
                         hi,
@@ -231,15 +231,16 @@ fn box_rows_joint(planes: &mut [Plane], ct: &[f64], row_len: usize, radius: f32)
                         at_lo: -(1.0 - overlap(lo, a, b)) * norm,
                         at_hi: -(1.0 - overlap(hi, a, b)) * norm,
                     }
-                });
+                };
             }
+            // Sized once per row length; written by index (a push per value kept the
+            // vector's length in memory and cost as much as the sums).
+            prefix.resize(n + 1, 0.0);
             for row in rows.iter_mut() {
-                prefix.clear();
-                prefix.push(0.0);
                 let mut acc = 0.0f64;
-                for &v in row.iter() {
+                for (p, &v) in prefix[1..].iter_mut().zip(row.iter()) {
                     acc += f64::from(v);
-                    prefix.push(acc);
+                    *p = acc;
                 }
                 let prefix = &prefix[..];
                 for (o, wd) in row.iter_mut().zip(windows.iter()) {
