@@ -192,16 +192,7 @@ pub fn domain_transform_only(channels: &[Plane], weight: &Plane, guide: &Guide, 
     let d = DomainDistances::new(w, h, &guide.data, guide.dims, mask, sigma_spatial_px);
     let mut out: Vec<Plane> = channels
         .iter()
-        .map(|c| Plane {
-            width: w,
-            height: h,
-            data: c
-                .data
-                .par_iter()
-                .zip(mask.par_iter())
-                .map(|(&v, &m)| if m && v.is_finite() { v } else { 0.0 })
-                .collect(),
-        })
+        .map(|c| c.map_with(mask, |v, &m| if m && v.is_finite() { v } else { 0.0 }))
         .collect();
     domain_transform::filter(&mut out, weight, &d, sigma_spatial_px);
     out

@@ -76,16 +76,7 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
     let (w, h) = (d.width, d.height);
     let mut planes: Vec<Plane> = channels
         .iter()
-        .map(|c| Plane {
-            width: w,
-            height: h,
-            data: c
-                .data
-                .par_iter()
-                .zip(weight.data.par_iter())
-                .map(|(v, wt)| v * wt)
-                .collect(),
-        })
+        .map(|c| c.map_with(&weight.data, |v, wt| v * wt))
         .collect();
     planes.push(weight.clone());
     let ct_h = cumulative(&d.dh, w);

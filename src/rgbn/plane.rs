@@ -35,6 +35,20 @@ impl Plane {
         Self { width, height, data }
     }
 
+    /// A new plane of `f(value, other[i])` at every pixel, in parallel.
+    pub fn map_with<T: Sync>(&self, other: &[T], f: impl Fn(f32, &T) -> f32 + Sync + Send) -> Self {
+        Self {
+            width: self.width,
+            height: self.height,
+            data: self
+                .data
+                .par_iter()
+                .zip(other.par_iter())
+                .map(|(&v, o)| f(v, o))
+                .collect(),
+        }
+    }
+
     #[inline]
     pub fn at(&self, col: usize, row: usize) -> f32 {
         self.data[row * self.width + col]
