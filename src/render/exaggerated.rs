@@ -102,17 +102,6 @@ impl ExaggeratedParams {
     }
 }
 
-/// Light projected into the tangent plane of `n`; None when the light is (nearly) along it.
-/// The reference for the vectorised rows of [`exaggerated_terms`].
-#[cfg(test)]
-fn tangent_light(l: [f32; 3], n: [f32; 3]) -> Option<[f32; 3]> {
-    use super::canvas::dot3;
-    let d = dot3(l, n);
-    let t = [l[0] - d * n[0], l[1] - d * n[1], l[2] - d * n[2]];
-    let len = dot3(t, t).sqrt();
-    (len > 1e-6 && len.is_finite()).then(|| t.map(|v| v / len))
-}
-
 /// One row of one level as unit normals, structure of arrays (so the per-level loops
 /// below vectorise); non-finite gradients read as flat, like `normal_of_gradient`.
 struct NormalRow {
@@ -258,6 +247,15 @@ pub fn exaggerated(ctx: &Ctx<'_>, p: &ExaggeratedParams) -> Canvas {
 mod tests {
     use super::*;
     use crate::render::canvas::dot3;
+
+    /// Light projected into the tangent plane of `n`; None when the light is (nearly) along it.
+    /// The reference for the vectorised rows of [`exaggerated_terms`].
+    fn tangent_light(l: [f32; 3], n: [f32; 3]) -> Option<[f32; 3]> {
+        let d = dot3(l, n);
+        let t = [l[0] - d * n[0], l[1] - d * n[1], l[2] - d * n[2]];
+        let len = dot3(t, t).sqrt();
+        (len > 1e-6 && len.is_finite()).then(|| t.map(|v| v / len))
+    }
 
     #[test]
     fn weights_include_the_base_coat_and_sum_to_one() {

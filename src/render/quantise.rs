@@ -1,5 +1,6 @@
-//! Toon shading over a quantised palette: the albedo is smoothed by a colour-only joint
-//! bilateral (so that texture noise does not become palette speckle), clustered by
+//! Toon shading over a quantised palette: the albedo is smoothed by a colour-only
+//! edge-aware filter (the domain transform, or the exact-near-steps joint bilateral with
+//! `exact_steps`) so that texture noise does not become palette speckle, clustered by
 //! k-means in CIE L*a*b* (perceptually even clusters), and each pixel takes its cluster's
 //! colour before the toon tone is applied.
 
@@ -16,9 +17,9 @@ crate::style_params! {
     pub struct QuantiseParams {
         /// Number of palette colours.
         colours: usize = 16,
-        /// Colour-only bilateral before clustering: spatial sigma, pixels.
+        /// Colour-only edge-aware smoothing before clustering: spatial sigma, pixels.
         sigma_px: f32 = 4.0,
-        /// Colour-only bilateral: colour sigma, CIE Lab ΔE.
+        /// Colour-only smoothing: colour sigma, CIE Lab ΔE.
         sigma_colour: f32 = 10.0,
         /// Exact bilateral sums near colour steps (off: the domain transform alone, 0.06 ΔE mean difference on the demo scene before the palette snaps it).
         exact_steps: bool = false,

@@ -151,7 +151,13 @@ fn convolve_row(row: &[f32], taps: &[f32], out: &mut [f32]) {
             }
         }
     }
-    for x in (0..w.min(r)).chain(w.saturating_sub(r).max(r.min(w))..w) {
+    // The pixels whose window leaves the row: both ends, or all of a short row.
+    let edges = if w > 2 * r {
+        (0..r).chain(w - r..w)
+    } else {
+        (0..w).chain(0..0)
+    };
+    for x in edges {
         let lo = x.saturating_sub(r);
         let hi = (x + r).min(w - 1);
         let mut acc = 0.0;
