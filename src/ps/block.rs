@@ -148,22 +148,28 @@ fn gather<const FMA: bool>(
     let k = t.k;
     let nb = n.div_ceil(L);
     let clipf = F8::splat(f32::from(clip));
-    let mut proj = [[ZF; 3]; BLOCKS];
-    let mut gmax = [ZF; BLOCKS];
-    let mut nus = [ZF; BLOCKS];
-    for (j, &f) in rows.frame.iter().enumerate() {
-        let img = &stack.frames[f].image;
-        let inv = rows.inv_rgb[j];
-        let iv = inv.map(F8::splat);
-        let lw = [0, 1, 2].map(|c| F8::splat(LUMA[c] * inv[c]));
-        let ch = img.channels;
-        let src = &img.data[i0 * ch..(i0 + n) * ch];
-        for b in 0..nb {
-            let o = b * k + j;
-            let lanes = (n - b * L).min(L);
+    let mut proj = [[Z; 3]; BLOCKS];
+    let mut gmax = [Z; BLOCKS];
+    let mut nus = [Z; BLOCKS];
+    // Block-outer, so that the projection sums stay in registers (with the lights outer
+    // they lived in memory, and LLVM made the running maximum a masked store, which is
+    // microcoded on AMD cores: it cost a tenth of the whole solve).
+    for b in 0..nb {
+        let lanes = (n - b * L).min(L);
+        let mut pb = [ZF; 3];
+        let mut gm = ZF;
+        let mut nu = ZF;
+        for (j, &f) in rows.frame.iter().enumerate() {
+            let img = &stack.frames[f].image;
+            let inv = rows.inv_rgb[j];
+            let iv = inv.map(F8::splat);
+            let lw = [0, 1, 2].map(|c| F8::splat(LUMA[c] * inv[c]));
+            let ch = img.channels;
+            let at = (i0 + b * L) * ch;
             // The same block of the next tile, so that its lines are in by then.
-            prefetch(&img.data, (i0 + TILE_PX + b * L) * ch);
-            let x = load_rgb::<FMA>(&src[b * L * ch..], ch, lanes);
+            prefetch(&img.data, at + TILE_PX * ch);
+            let x = load_rgb::<FMA>(&img.data[at..(i0 + n) * ch], ch, lanes);
+            let o = b * k + j;
             t.rgb[0][o] = (x[0] * iv[0]).0;
             t.rgb[1][o] = (x[1] * iv[1]).0;
             t.rgb[2][o] = (x[2] * iv[2]).0;
@@ -180,18 +186,20 @@ fn gather<const FMA: bool>(
             if let Some(p) = pinv {
                 let gv = if clamp { gr.min(ONE) } else { gr };
                 let pj = p[j].map(F8::splat);
-                let pb = &mut proj[b];
                 pb[0] = pj[0].mad::<FMA>(gv, pb[0]);
                 pb[1] = pj[1].mad::<FMA>(gv, pb[1]);
                 pb[2] = pj[2].mad::<FMA>(gv, pb[2]);
-                gmax[b] = gmax[b].max(gv);
-                nus[b] = nus[b] + u;
+                gm = gm.max(gv);
+                nu = nu + u;
             }
         }
+        proj[b] = pb.map(|v| v.0);
+        gmax[b] = gm.0;
+        nus[b] = nu.0;
     }
-    t.proj = proj.map(|p| p.map(|v| v.0));
-    t.gmax = gmax.map(|v| v.0);
-    t.nusable = nus.map(|v| v.0);
+    t.proj = proj;
+    t.gmax = gmax;
+    t.nusable = nus;
 }
 
 /// Σ w·l·lᵀ (upper triangle), Σ w·g·l and the count of w > 0, per lane.
