@@ -18,7 +18,7 @@
 
 use rayon::prelude::*;
 
-use super::plane::{transpose, transpose_into, Plane};
+use super::plane::{transpose_cells, Plane};
 
 /// Distance across a mask edge: large enough that `a^d` underflows to 0.
 const CUT: f32 = 1.0e4;
@@ -64,62 +64,55 @@ impl DomainDistances {
     }
 }
 
+/// Planes filtered together: four values per pixel, interleaved, so that one pass over a
+/// row (window bounds, prefix sums, box sums) and one transposition serve all of them,
+/// and the sums run in vector lanes.
+type Quad = [f32; 4];
+
 /// Normalised-convolution domain-transform filter (Gastal & Oliveira §5.1) of
 /// `channels` with per-pixel `weight`: three passes of a box in the transformed domain
 /// (radii falling by halves, variances adding up to σ_s²), rows then columns each time,
 /// applied to `weight·value` and to `weight`, and divided at the end. Three boxes make a
-/// close Gaussian in smooth regions (the recursive variant's exponential kernel has heavy tails, which made it
-/// disagree with the Gaussian bilateral by several percent near silhouettes). Returns
-/// the filtered weight, so callers can tell where no data reached.
+/// close Gaussian in smooth regions (the recursive variant's exponential kernel has heavy
+/// tails, which made it disagree with the Gaussian bilateral by several percent near
+/// silhouettes). Returns the filtered weight, so callers can tell where no data reached.
 pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma_spatial_px: f32) -> Plane {
-    const PASSES: usize = 3;
     let (w, h) = (d.width, d.height);
-    let mut planes: Vec<Plane> = channels
-        .iter()
-        .map(|c| c.map_with(&weight.data, |v, wt| v * wt))
-        .collect();
-    planes.push(weight.clone());
     let ct_h = cumulative(&d.dh, w);
-    // Column passes run as row passes on the transposed plane (every row in parallel).
-    let dv_t = transpose(&Plane {
-        width: w,
-        height: h,
-        data: d.dv.clone(),
-    });
-    let ct_vt = cumulative(&dv_t.data, h);
-    // Gastal & Oliveira's schedule: σ_i = σ_s √3 2^(N−i) / √(4^N − 1), i = 1..N, so the
-    // variances add up to σ_s² and the last, narrowest pass evens out the stripes that a
-    // wide separable pass leaves along diagonal edges. A box of radius √3 σ_i has
-    // variance σ_i².
-    // Even iterations run columns first, so that consecutive column passes share one
-    // transposition (a third of the transposes, which cost as much as the boxes).
-    let mut transposed = false;
-    let mut spare: Vec<Plane> = Vec::new();
-    for it in 1..=PASSES {
-        let n = PASSES as i32;
-        let sigma_i = sigma_spatial_px.max(0.0) * 3f32.sqrt() * 2f32.powi(n - it as i32) / (4f32.powi(n) - 1.0).sqrt();
-        let radius = 3f32.sqrt() * sigma_i;
-        let order = if it % 2 == 1 { [false, true] } else { [true, false] };
-        for columns in order {
-            if columns != transposed {
-                transpose_all(&mut planes, &mut spare);
-                transposed = columns;
-            }
-            if columns {
-                box_rows_joint(&mut planes, &ct_vt, h, radius);
-            } else {
-                box_rows_joint(&mut planes, &ct_h, w, radius);
-            }
+    // Column passes run as row passes on the transposed image (every row in parallel).
+    let mut dv_t = Vec::new();
+    transpose_cells(&d.dv, w, h, &mut dv_t);
+    let ct_vt = cumulative(&dv_t, h);
+    // Planes 0..channels are weight·value, the last one is the weight itself.
+    let planes = channels.len() + 1;
+    let mut filtered: Vec<Vec<f32>> = vec![Vec::new(); planes];
+    let mut spare: Vec<Quad> = Vec::new();
+    for group in (0..planes).collect::<Vec<_>>().chunks(4) {
+        let mut quads: Vec<Quad> = (0..w * h)
+            .into_par_iter()
+            .map(|i| {
+                let wt = weight.data[i];
+                let mut q = [0.0; 4];
+                for (slot, &p) in q.iter_mut().zip(group) {
+                    *slot = channels.get(p).map_or(wt, |c| c.data[i] * wt);
+                }
+                q
+            })
+            .collect();
+        boxes(&mut quads, &mut spare, (w, h), (&ct_h, &ct_vt), sigma_spatial_px);
+        for (k, &p) in group.iter().enumerate() {
+            filtered[p] = quads.par_iter().map(|q| q[k]).collect();
         }
     }
-    if transposed {
-        transpose_all(&mut planes, &mut spare);
-    }
-    let sw = planes.pop().unwrap_or_else(|| Plane::new(w, h));
-    for (c, p) in channels.iter_mut().zip(planes) {
+    let sw = Plane {
+        width: w,
+        height: h,
+        data: filtered.pop().unwrap_or_default(),
+    };
+    for (c, f) in channels.iter_mut().zip(filtered) {
         c.data
             .par_iter_mut()
-            .zip(p.data.par_iter())
+            .zip(f.par_iter())
             .zip(sw.data.par_iter())
             .for_each(|((o, v), s)| {
                 *o = if *s > 1e-9 { v / s } else { 0.0 };
@@ -128,17 +121,44 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
     sw
 }
 
-/// Transpose every plane, through `spare` buffers that are reused from one call to the next.
-fn transpose_all(planes: &mut Vec<Plane>, spare: &mut Vec<Plane>) {
-    spare.resize_with(planes.len(), || Plane {
-        width: 0,
-        height: 0,
-        data: Vec::new(),
-    });
-    for (p, s) in planes.iter().zip(spare.iter_mut()) {
-        transpose_into(p, s);
+/// The three box passes, rows and columns, of [`filter`] on `quads` (a `size.0`×`size.1`
+/// image; `spare` is the transposition's other buffer), with the transformed-domain
+/// coordinates `ct` of the rows and of the transposed columns.
+fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), ct: (&[f64], &[f64]), sigma_px: f32) {
+    const PASSES: usize = 3;
+    let (w, h) = size;
+    // Gastal & Oliveira's schedule: σ_i = σ_s √3 2^(N−i) / √(4^N − 1), i = 1..N, so the
+    // variances add up to σ_s² and the last, narrowest pass evens out the stripes that a
+    // wide separable pass leaves along diagonal edges. A box of radius √3 σ_i has
+    // variance σ_i².
+    // Even iterations run columns first, so that consecutive column passes share one
+    // transposition.
+    let mut transposed = false;
+    let mut flip = |quads: &mut Vec<Quad>, transposed: &mut bool| {
+        let (cw, ch) = if *transposed { (h, w) } else { (w, h) };
+        transpose_cells(quads, cw, ch, spare);
+        std::mem::swap(quads, spare);
+        *transposed = !*transposed;
+    };
+    for it in 1..=PASSES {
+        let n = PASSES as i32;
+        let sigma_i = sigma_px.max(0.0) * 3f32.sqrt() * 2f32.powi(n - it as i32) / (4f32.powi(n) - 1.0).sqrt();
+        let radius = 3f32.sqrt() * sigma_i;
+        let order = if it % 2 == 1 { [false, true] } else { [true, false] };
+        for columns in order {
+            if columns != transposed {
+                flip(quads, &mut transposed);
+            }
+            if columns {
+                box_rows(quads, ct.1, h, radius);
+            } else {
+                box_rows(quads, ct.0, w, radius);
+            }
+        }
     }
-    std::mem::swap(planes, spare);
+    if transposed {
+        flip(quads, &mut transposed);
+    }
 }
 
 /// Transformed-domain coordinate of every pixel along its row (`d` joins a pixel to the
@@ -163,87 +183,88 @@ fn cumulative(d: &[f32], row_len: usize) -> Vec<f64> {
 /// transformed domain, `t` being its own coordinate. Each pixel owns a cell of width 1
 /// around its coordinate and the two boundary cells count by their overlap, so the box
 /// has exactly variance radius²/3 in flat regions (a whole-pixel box would be off by up
-/// to 30% at σ = 3). All planes share the coordinates, so the window bounds and overlaps
-/// are found once per pixel for all of them.
-fn box_rows_joint(planes: &mut [Plane], ct: &[f64], row_len: usize, radius: f32) {
+/// to 30% at σ = 3). The four interleaved planes share the coordinates, so each window
+/// is found once for all of them.
+fn box_rows(quads: &mut [Quad], ct: &[f64], row_len: usize, radius: f32) {
     let r = f64::from(radius.max(0.5));
-    let norm = 1.0 / (2.0 * r);
-    let k = planes.len();
-    let rows = ct.len() / row_len.max(1);
-    let mut per_row: Vec<Vec<&mut [f32]>> = (0..rows).map(|_| Vec::with_capacity(k)).collect();
-    for p in planes.iter_mut() {
-        for (y, row) in p.data.chunks_mut(row_len.max(1)).enumerate() {
-            per_row[y].push(row);
-        }
-    }
-    /// Where a pixel's box starts and ends, and the weights that turn the prefix sums
-    /// into it: `(prefix[hi + 1] − prefix[lo])·whole + v[lo]·at_lo + v[hi]·at_hi`.
-    #[derive(Clone, Copy, Default)]
-    struct Window {
-        lo: usize,
-        hi: usize,
-        whole: f64,
-        at_lo: f64,
-        at_hi: f64,
-    }
-    per_row.par_iter_mut().zip(ct.par_chunks(row_len.max(1))).for_each_init(
-        || (Vec::<Window>::new(), Vec::<f64>::new()),
-        |(windows, prefix), (rows, c)| {
-            let n = c.len();
-            // The bounds depend only on the coordinates: found once for every plane.
-            windows.resize(n, Window::default());
-            let overlap =
-                |i: usize, a: f64, b: f64| -> f64 { ((c[i] + 0.5).min(b) - (c[i] - 0.5).max(a)).clamp(0.0, 1.0) };
-            let (mut lo, mut hi) = (0usize, 0usize);
-            for x in 0..n {
-                let (a, b) = (c[x] - r, c[x] + r);
-                while c[lo] + 0.5 <= a {
-                    lo += 1;
-                }
-                if hi < x {
-                    hi = x;
-                }
-                while hi + 1 < n && c[hi + 1] - 0.5 < b {
-                    hi += 1;
-                }
-                windows[x] = if lo == hi {
-                    Window {
-                        lo,
-                        hi,
-                        whole: 0.0,
-                        at_lo: overlap(lo, a, b) * norm,
-                        at_hi: 0.0,
-                    }
-                } else {
-                    Window {
-                        lo,
-                        hi,
-                        whole: norm,
-                        at_lo: -(1.0 - overlap(lo, a, b)) * norm,
-                        at_hi: -(1.0 - overlap(hi, a, b)) * norm,
-                    }
+    let len = row_len.max(1);
+    let avx2 = crate::ps::block::avx2_available();
+    quads
+        .par_chunks_mut(len)
+        .zip(ct.par_chunks(len))
+        .for_each_init(Vec::<[f64; 4]>::new, |prefix, (row, c)| {
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: `avx2_available` has checked AVX2 at run time.
+                #[allow(unsafe_code)]
+                unsafe {
+                    box_row_avx2(row, c, prefix, r)
                 };
+                return;
             }
-            // Sized once per row length; written by index (a push per value kept the
-            // vector's length in memory and cost as much as the sums).
-            prefix.resize(n + 1, 0.0);
-            for row in rows.iter_mut() {
-                let mut acc = 0.0f64;
-                for (p, &v) in prefix[1..].iter_mut().zip(row.iter()) {
-                    acc += f64::from(v);
-                    *p = acc;
-                }
-                let prefix = &prefix[..];
-                for (o, wd) in row.iter_mut().zip(windows.iter()) {
-                    // The row is overwritten in place: input values come back as prefix
-                    // differences.
-                    let v_lo = prefix[wd.lo + 1] - prefix[wd.lo];
-                    let v_hi = prefix[wd.hi + 1] - prefix[wd.hi];
-                    *o = ((prefix[wd.hi + 1] - prefix[wd.lo]) * wd.whole + v_lo * wd.at_lo + v_hi * wd.at_hi) as f32;
-                }
-            }
-        },
-    );
+            box_row(row, c, prefix, r);
+        });
+}
+
+/// [`box_row`] compiled for AVX2, where a pixel's four f64 sums are one register. The
+/// same operations in the same order (no fused multiply-adds), so the results are
+/// identical to the portable build's.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(unsafe_code)]
+unsafe fn box_row_avx2(row: &mut [Quad], c: &[f64], prefix: &mut Vec<[f64; 4]>, r: f64) {
+    box_row(row, c, prefix, r);
+}
+
+/// One row of [`box_rows`]: `c` holds the row's coordinates, `prefix` is scratch.
+#[inline(always)]
+fn box_row(row: &mut [Quad], c: &[f64], prefix: &mut Vec<[f64; 4]>, r: f64) {
+    let norm = 1.0 / (2.0 * r);
+    let n = c.len();
+    // Sized once per row length and written by index.
+    prefix.resize(n + 1, [0.0; 4]);
+    let mut acc = [0.0f64; 4];
+    for (p, v) in prefix[1..].iter_mut().zip(row.iter()) {
+        for k in 0..4 {
+            acc[k] += f64::from(v[k]);
+        }
+        *p = acc;
+    }
+    let prefix = &prefix[..];
+    let overlap = |i: usize, a: f64, b: f64| -> f64 { ((c[i] + 0.5).min(b) - (c[i] - 0.5).max(a)).clamp(0.0, 1.0) };
+    let (mut lo, mut hi) = (0usize, 0usize);
+    for x in 0..n {
+        let (a, b) = (c[x] - r, c[x] + r);
+        while c[lo] + 0.5 <= a {
+            lo += 1;
+        }
+        if hi < x {
+            hi = x;
+        }
+        while hi + 1 < n && c[hi + 1] - 0.5 < b {
+            hi += 1;
+        }
+        // `(prefix[hi + 1] − prefix[lo])·whole + v[lo]·at_lo + v[hi]·at_hi`, the input
+        // values coming back as prefix differences (the row is overwritten).
+        let (whole, at_lo, at_hi) = if lo == hi {
+            (0.0, overlap(lo, a, b) * norm, 0.0)
+        } else {
+            (
+                norm,
+                -(1.0 - overlap(lo, a, b)) * norm,
+                -(1.0 - overlap(hi, a, b)) * norm,
+            )
+        };
+        let (p_lo, p_lo1, p_hi, p_hi1) = (prefix[lo], prefix[lo + 1], prefix[hi], prefix[hi + 1]);
+        let mut o = [0.0f32; 4];
+        for k in 0..4 {
+            o[k] = ((p_hi1[k] - p_lo[k]) * whole + (p_lo1[k] - p_lo[k]) * at_lo + (p_hi1[k] - p_hi[k]) * at_hi) as f32;
+        }
+        row[x] = o;
+    }
 }
 
 #[cfg(test)]

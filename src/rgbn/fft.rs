@@ -31,12 +31,8 @@ pub fn fft2(data: &mut [Complex32], width: usize, height: usize, inverse: bool) 
 }
 
 fn transpose(data: &[Complex32], width: usize, height: usize) -> Vec<Complex32> {
-    let mut out = vec![Complex32::new(0.0, 0.0); data.len()];
-    out.par_chunks_mut(height).enumerate().for_each(|(x, col)| {
-        for (y, v) in col.iter_mut().enumerate() {
-            *v = data[y * width + x];
-        }
-    });
+    let mut out = Vec::new();
+    super::plane::transpose_cells(data, width, height, &mut out);
     out
 }
 

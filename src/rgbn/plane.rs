@@ -473,28 +473,31 @@ pub fn transpose(p: &Plane) -> Plane {
 /// filter that transposes back and forth then touches fresh memory (page faults and
 /// kernel zeroing, as costly as the copy itself) only once.
 pub fn transpose_into(p: &Plane, out: &mut Plane) {
-    let (w, h) = (p.width, p.height);
+    transpose_cells(&p.data, p.width, p.height, &mut out.data);
+    out.width = p.height;
+    out.height = p.width;
+}
+
+/// Transpose a `width`×`height` row-major image of any cell type into `out` (resized only
+/// when its length differs), in 32×32 blocks so that both sides stay in cache.
+pub fn transpose_cells<T: Copy + Default + Send + Sync>(src: &[T], width: usize, height: usize, out: &mut Vec<T>) {
+    let (w, h) = (width, height);
     const B: usize = 32;
-    if out.data.len() != w * h {
-        out.data = vec![0.0f32; w * h];
+    if out.len() != w * h {
+        *out = vec![T::default(); w * h];
     }
-    out.width = h;
-    out.height = w;
-    out.data
-        .par_chunks_mut(h.max(1) * B)
-        .enumerate()
-        .for_each(|(bx, chunk)| {
-            let x0 = bx * B;
-            let x1 = (x0 + B).min(w);
-            for y0 in (0..h).step_by(B) {
-                let y1 = (y0 + B).min(h);
-                for x in x0..x1 {
-                    for y in y0..y1 {
-                        chunk[(x - x0) * h + y] = p.data[y * w + x];
-                    }
+    out.par_chunks_mut(h.max(1) * B).enumerate().for_each(|(bx, chunk)| {
+        let x0 = bx * B;
+        let x1 = (x0 + B).min(w);
+        for y0 in (0..h).step_by(B) {
+            let y1 = (y0 + B).min(h);
+            for x in x0..x1 {
+                for y in y0..y1 {
+                    chunk[(x - x0) * h + y] = src[y * w + x];
                 }
             }
-        });
+        }
+    });
 }
 
 #[cfg(test)]
