@@ -83,11 +83,18 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
     let mut dv_t = Vec::new();
     transpose_cells(&d.dv, w, h, &mut dv_t);
     let ct_vt = cumulative(&dv_t, h);
-    // Planes 0..channels are weight·value, the last one is the weight itself.
+    // Planes 0..channels are weight·value, the last one is the weight itself. The
+    // weight's group (the last) goes first, so that every group divides by it at once.
     let planes = channels.len() + 1;
-    let mut filtered: Vec<Vec<f32>> = vec![Vec::new(); planes];
+    let groups: Vec<Vec<usize>> = (0..planes)
+        .collect::<Vec<_>>()
+        .chunks(4)
+        .rev()
+        .map(<[usize]>::to_vec)
+        .collect();
+    let mut sw = Plane::new(0, 0);
     let mut spare: Vec<Quad> = Vec::new();
-    for group in (0..planes).collect::<Vec<_>>().chunks(4) {
+    for group in &groups {
         let mut quads: Vec<Quad> = (0..w * h)
             .into_par_iter()
             .map(|i| {
@@ -100,30 +107,33 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
             })
             .collect();
         boxes(&mut quads, &mut spare, (w, h), (&ct_h, &ct_vt), sigma_spatial_px);
-        for (k, &p) in group.iter().enumerate() {
-            filtered[p] = quads.par_iter().map(|q| q[k]).collect();
+        if sw.data.is_empty() {
+            let k = group.len() - 1;
+            sw = Plane {
+                width: w,
+                height: h,
+                data: quads.par_iter().map(|q| q[k]).collect(),
+            };
         }
-    }
-    let sw = Plane {
-        width: w,
-        height: h,
-        data: filtered.pop().unwrap_or_default(),
-    };
-    for (c, f) in channels.iter_mut().zip(filtered) {
-        c.data
-            .par_iter_mut()
-            .zip(f.par_iter())
-            .zip(sw.data.par_iter())
-            .for_each(|((o, v), s)| {
-                *o = if *s > 1e-9 { v / s } else { 0.0 };
-            });
+        let values = channels.len();
+        for (k, &p) in group.iter().enumerate().filter(|&(_, &p)| p < values) {
+            channels[p]
+                .data
+                .par_iter_mut()
+                .zip(quads.par_iter())
+                .zip(sw.data.par_iter())
+                .for_each(|((o, q), s)| {
+                    *o = if *s > 1e-9 { q[k] / s } else { 0.0 };
+                });
+        }
     }
     sw
 }
 
-/// The three box passes, rows and columns, of [`filter`] on `quads` (a `size.0`×`size.1`
-/// image; `spare` is the transposition's other buffer), with the transformed-domain
-/// coordinates `ct` of the rows and of the transposed columns.
+/// The three box passes, rows and columns, of [`filter`] on the row-major `quads` (a
+/// `size.0`×`size.1` image; `spare` is the other buffer of the passes that change the
+/// layout), with the transformed-domain coordinates `ct` of the rows and of the columns
+/// (the latter column-major).
 fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), ct: (&[f64], &[f64]), sigma_px: f32) {
     const PASSES: usize = 3;
     let (w, h) = size;
@@ -131,33 +141,33 @@ fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), ct:
     // variances add up to σ_s² and the last, narrowest pass evens out the stripes that a
     // wide separable pass leaves along diagonal edges. A box of radius √3 σ_i has
     // variance σ_i².
-    // Even iterations run columns first, so that consecutive column passes share one
-    // transposition.
-    let mut transposed = false;
-    let mut flip = |quads: &mut Vec<Quad>, transposed: &mut bool| {
-        let (cw, ch) = if *transposed { (h, w) } else { (w, h) };
-        transpose_cells(quads, cw, ch, spare);
-        std::mem::swap(quads, spare);
-        *transposed = !*transposed;
-    };
+    // A pass along the lines of the current layout runs in place; a pass across them
+    // reads strips of lines and writes them out in the other layout, so the layout
+    // changes with no transposition of its own. Even iterations run columns first, so
+    // that consecutive passes share a layout.
+    let mut column_major = false;
     for it in 1..=PASSES {
         let n = PASSES as i32;
         let sigma_i = sigma_px.max(0.0) * 3f32.sqrt() * 2f32.powi(n - it as i32) / (4f32.powi(n) - 1.0).sqrt();
         let radius = 3f32.sqrt() * sigma_i;
         let order = if it % 2 == 1 { [false, true] } else { [true, false] };
         for columns in order {
-            if columns != transposed {
-                flip(quads, &mut transposed);
-            }
-            if columns {
-                box_rows(quads, ct.1, h, radius);
+            // The current layout's line length and count, and the coordinates along the
+            // pass's direction.
+            let (len, lines) = if column_major { (h, w) } else { (w, h) };
+            let c = if columns { ct.1 } else { ct.0 };
+            if columns == column_major {
+                box_rows(quads, c, len, radius);
             } else {
-                box_rows(quads, ct.0, w, radius);
+                box_across(quads, (len, lines), c, spare, radius);
+                std::mem::swap(quads, spare);
+                column_major = !column_major;
             }
         }
     }
-    if transposed {
-        flip(quads, &mut transposed);
+    if column_major {
+        transpose_cells(quads, h, w, spare);
+        std::mem::swap(quads, spare);
     }
 }
 
@@ -193,17 +203,57 @@ fn box_rows(quads: &mut [Quad], ct: &[f64], row_len: usize, radius: f32) {
         .par_chunks_mut(len)
         .zip(ct.par_chunks(len))
         .for_each_init(Vec::<[f64; 4]>::new, |prefix, (row, c)| {
-            #[cfg(target_arch = "x86_64")]
-            if avx2 {
-                // SAFETY: `avx2_available` has checked AVX2 at run time.
-                #[allow(unsafe_code)]
-                unsafe {
-                    box_row_avx2(row, c, prefix, r)
-                };
-                return;
-            }
-            box_row(row, c, prefix, r);
+            box_line(avx2, row, c, prefix, r)
         });
+}
+
+/// [`box_rows`] across the lines of `src` (`size` = line length, line count): strips of
+/// [`STRIP`] columns are gathered into lines of `dst` (which is then the transposed
+/// image) and boxed there, in cache; `ct` holds the coordinates along the columns,
+/// column-major.
+fn box_across(src: &[Quad], size: (usize, usize), ct: &[f64], dst: &mut Vec<Quad>, radius: f32) {
+    /// Columns per strip: two cache lines of every source line.
+    const STRIP: usize = 8;
+    let (sw, sh) = size;
+    let r = f64::from(radius.max(0.5));
+    let avx2 = crate::ps::block::avx2_available();
+    if dst.len() != src.len() {
+        *dst = vec![[0.0; 4]; src.len()];
+    }
+    if sh == 0 {
+        return;
+    }
+    dst.par_chunks_mut(STRIP * sh)
+        .enumerate()
+        .for_each_init(Vec::<[f64; 4]>::new, |prefix, (s, out)| {
+            let x0 = s * STRIP;
+            let cols = out.len() / sh;
+            for (y, line) in src.chunks_exact(sw).enumerate() {
+                for (j, &q) in line[x0..x0 + cols].iter().enumerate() {
+                    out[j * sh + y] = q;
+                }
+            }
+            for (j, col) in out.chunks_exact_mut(sh).enumerate() {
+                let x = x0 + j;
+                box_line(avx2, col, &ct[x * sh..(x + 1) * sh], prefix, r);
+            }
+        });
+}
+
+/// [`box_row`] in the build for this CPU.
+#[inline(always)]
+fn box_line(avx2: bool, row: &mut [Quad], c: &[f64], prefix: &mut Vec<[f64; 4]>, r: f64) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` comes from `avx2_available`, which checked AVX2 at run time.
+        #[allow(unsafe_code)]
+        unsafe {
+            box_row_avx2(row, c, prefix, r)
+        };
+        return;
+    }
+    let _ = avx2;
+    box_row(row, c, prefix, r);
 }
 
 /// [`box_row`] compiled for AVX2, where a pixel's four f64 sums are one register. The
@@ -305,5 +355,34 @@ mod tests {
             .sum::<f32>()
             / sum;
         assert!((var.sqrt() - 6.0).abs() < 0.1, "σ = {}", var.sqrt());
+    }
+
+    /// More planes than one interleaved group holds are filtered group by group, each
+    /// exactly as it would be alone (non-square, so that a mixed-up layout shows).
+    #[test]
+    fn every_group_matches_filtering_alone() {
+        let (w, h) = (37, 23);
+        let mask: Vec<bool> = (0..w * h).map(|i| (i % w + i / w) % 11 != 0).collect();
+        let guide: Vec<f32> = (0..w * h)
+            .map(|i| ((i % w) as f32 * 0.3).sin() + (i / w) as f32 * 0.05)
+            .collect();
+        let d = DomainDistances::new(w, h, &guide, 1, &mask, 2.5);
+        let weight = Plane::from_fn(w, h, |i| if mask[i] { 0.5 + (i % 7) as f32 * 0.1 } else { 0.0 });
+        let planes: Vec<Plane> = (0..5)
+            .map(|k| Plane::from_fn(w, h, |i| ((i * (k + 3)) % 17) as f32 / 17.0))
+            .collect();
+        let mut together = planes.clone();
+        let sw = filter(&mut together, &weight, &d, 2.5);
+        for (k, p) in planes.iter().enumerate() {
+            let mut alone = vec![p.clone()];
+            let sw1 = filter(&mut alone, &weight, &d, 2.5);
+            assert_eq!(sw1, sw);
+            for i in 0..w * h {
+                assert!(
+                    (alone[0].data[i] - together[k].data[i]).abs() < 1e-6,
+                    "plane {k} at {i}"
+                );
+            }
+        }
     }
 }
