@@ -16,6 +16,8 @@
 //! percent, so `bilateral.rs` takes exact sums there (`bilateral_lanes.rs`); its tests
 //! measure both against the brute-force reference.
 
+use std::sync::{Mutex, PoisonError};
+
 use rayon::prelude::*;
 
 use super::plane::{transpose_cells, Plane};
@@ -78,11 +80,9 @@ type Quad = [f32; 4];
 /// silhouettes). Returns the filtered weight, so callers can tell where no data reached.
 pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma_spatial_px: f32) -> Plane {
     let (w, h) = (d.width, d.height);
-    let ct_h = cumulative(&d.dh, w);
-    // Column passes run as row passes on the transposed image (every row in parallel).
+    // Column passes read the vertical distances column by column.
     let mut dv_t = Vec::new();
     transpose_cells(&d.dv, w, h, &mut dv_t);
-    let ct_vt = cumulative(&dv_t, h);
     // Planes 0..channels are weight·value, the last one is the weight itself. The
     // weight's group (the last) goes first, so that every group divides by it at once.
     let planes = channels.len() + 1;
@@ -93,20 +93,18 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
         .map(<[usize]>::to_vec)
         .collect();
     let mut sw = Plane::new(0, 0);
-    let mut spare: Vec<Quad> = Vec::new();
+    let mut spare = take_quads(w * h);
     for group in &groups {
-        let mut quads: Vec<Quad> = (0..w * h)
-            .into_par_iter()
-            .map(|i| {
-                let wt = weight.data[i];
-                let mut q = [0.0; 4];
-                for (slot, &p) in q.iter_mut().zip(group) {
-                    *slot = channels.get(p).map_or(wt, |c| c.data[i] * wt);
-                }
-                q
-            })
-            .collect();
-        boxes(&mut quads, &mut spare, (w, h), (&ct_h, &ct_vt), sigma_spatial_px);
+        let mut quads = take_quads(w * h);
+        quads.resize(w * h, [0.0; 4]);
+        quads.par_iter_mut().enumerate().for_each(|(i, q)| {
+            let wt = weight.data[i];
+            *q = [0.0; 4];
+            for (slot, &p) in q.iter_mut().zip(group) {
+                *slot = channels.get(p).map_or(wt, |c| c.data[i] * wt);
+            }
+        });
+        boxes(&mut quads, &mut spare, (w, h), (&d.dh, &dv_t), sigma_spatial_px);
         if sw.data.is_empty() {
             let k = group.len() - 1;
             sw = Plane {
@@ -126,15 +124,49 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
                     *o = if *s > 1e-9 { q[k] / s } else { 0.0 };
                 });
         }
+        keep_quads(quads);
     }
+    keep_quads(spare);
     sw
+}
+
+/// Image-sized buffers of earlier calls, kept for the next one (up to [`KEEP_BYTES`]):
+/// fresh memory costs a page fault and the kernel's zeroing per 4 KiB page, which was a
+/// fifth of a filter's time on the station, and the daemon and every style sheet filter
+/// images of one size again and again.
+static SPARE_QUADS: Mutex<Vec<Vec<Quad>>> = Mutex::new(Vec::new());
+const KEEP_BYTES: usize = 512 << 20;
+
+/// A kept buffer of exactly `len` cells (any contents), or an empty one.
+fn take_quads(len: usize) -> Vec<Quad> {
+    let mut kept = SPARE_QUADS.lock().unwrap_or_else(PoisonError::into_inner);
+    kept.iter()
+        .position(|v| v.len() == len)
+        .map_or_else(Vec::new, |i| kept.swap_remove(i))
+}
+
+/// Keep `v` for a later [`take_quads`], dropping the oldest buffers beyond [`KEEP_BYTES`].
+fn keep_quads(v: Vec<Quad>) {
+    if v.is_empty() {
+        return;
+    }
+    let mut kept = SPARE_QUADS.lock().unwrap_or_else(PoisonError::into_inner);
+    kept.push(v);
+    while kept
+        .iter()
+        .map(|k| k.len() * std::mem::size_of::<Quad>())
+        .sum::<usize>()
+        > KEEP_BYTES
+    {
+        kept.remove(0);
+    }
 }
 
 /// The three box passes, rows and columns, of [`filter`] on the row-major `quads` (a
 /// `size.0`×`size.1` image; `spare` is the other buffer of the passes that change the
-/// layout), with the transformed-domain coordinates `ct` of the rows and of the columns
+/// layout), with the neighbour distances `dist` along the rows and along the columns
 /// (the latter column-major).
-fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), ct: (&[f64], &[f64]), sigma_px: f32) {
+fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), dist: (&[f32], &[f32]), sigma_px: f32) {
     const PASSES: usize = 3;
     let (w, h) = size;
     // Gastal & Oliveira's schedule: σ_i = σ_s √3 2^(N−i) / √(4^N − 1), i = 1..N, so the
@@ -155,7 +187,7 @@ fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), ct:
             // The current layout's line length and count, and the coordinates along the
             // pass's direction.
             let (len, lines) = if column_major { (h, w) } else { (w, h) };
-            let c = if columns { ct.1 } else { ct.0 };
+            let c = if columns { dist.1 } else { dist.0 };
             if columns == column_major {
                 box_rows(quads, c, len, radius);
             } else {
@@ -171,47 +203,27 @@ fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), ct:
     }
 }
 
-/// Transformed-domain coordinate of every pixel along its row (`d` joins a pixel to the
-/// previous one), in f64 so that long rows do not lose the sub-pixel differences.
-fn cumulative(d: &[f32], row_len: usize) -> Vec<f64> {
-    let mut ct = vec![0.0f64; d.len()];
-    ct.par_chunks_mut(row_len)
-        .zip(d.par_chunks(row_len))
-        .for_each(|(c, dr)| {
-            let mut acc = 0.0f64;
-            for x in 0..dr.len() {
-                if x > 0 {
-                    acc += f64::from(dr[x]);
-                }
-                c[x] = acc;
-            }
-        });
-    ct
-}
-
 /// Replace every value by its box integral over `[t - radius, t + radius]` in the
 /// transformed domain, `t` being its own coordinate. Each pixel owns a cell of width 1
 /// around its coordinate and the two boundary cells count by their overlap, so the box
 /// has exactly variance radius²/3 in flat regions (a whole-pixel box would be off by up
 /// to 30% at σ = 3). The four interleaved planes share the coordinates, so each window
 /// is found once for all of them.
-fn box_rows(quads: &mut [Quad], ct: &[f64], row_len: usize, radius: f32) {
+fn box_rows(quads: &mut [Quad], dist: &[f32], row_len: usize, radius: f32) {
     let r = f64::from(radius.max(0.5));
     let len = row_len.max(1);
     let avx2 = crate::ps::block::avx2_available();
     quads
         .par_chunks_mut(len)
-        .zip(ct.par_chunks(len))
-        .for_each_init(Vec::<[f64; 4]>::new, |prefix, (row, c)| {
-            box_line(avx2, row, c, prefix, r)
-        });
+        .zip(dist.par_chunks(len))
+        .for_each_init(Scratch::default, |scratch, (row, d)| box_line(avx2, row, d, scratch, r));
 }
 
 /// [`box_rows`] across the lines of `src` (`size` = line length, line count): strips of
 /// [`STRIP`] columns are gathered into lines of `dst` (which is then the transposed
-/// image) and boxed there, in cache; `ct` holds the coordinates along the columns,
+/// image) and boxed there, in cache; `dist` holds the distances along the columns,
 /// column-major.
-fn box_across(src: &[Quad], size: (usize, usize), ct: &[f64], dst: &mut Vec<Quad>, radius: f32) {
+fn box_across(src: &[Quad], size: (usize, usize), dist: &[f32], dst: &mut Vec<Quad>, radius: f32) {
     /// Columns per strip: two cache lines of every source line.
     const STRIP: usize = 8;
     let (sw, sh) = size;
@@ -225,7 +237,7 @@ fn box_across(src: &[Quad], size: (usize, usize), ct: &[f64], dst: &mut Vec<Quad
     }
     dst.par_chunks_mut(STRIP * sh)
         .enumerate()
-        .for_each_init(Vec::<[f64; 4]>::new, |prefix, (s, out)| {
+        .for_each_init(Scratch::default, |scratch, (s, out)| {
             let x0 = s * STRIP;
             let cols = out.len() / sh;
             for (y, line) in src.chunks_exact(sw).enumerate() {
@@ -235,25 +247,32 @@ fn box_across(src: &[Quad], size: (usize, usize), ct: &[f64], dst: &mut Vec<Quad
             }
             for (j, col) in out.chunks_exact_mut(sh).enumerate() {
                 let x = x0 + j;
-                box_line(avx2, col, &ct[x * sh..(x + 1) * sh], prefix, r);
+                box_line(avx2, col, &dist[x * sh..(x + 1) * sh], scratch, r);
             }
         });
 }
 
 /// [`box_row`] in the build for this CPU.
 #[inline(always)]
-fn box_line(avx2: bool, row: &mut [Quad], c: &[f64], prefix: &mut Vec<[f64; 4]>, r: f64) {
+fn box_line(avx2: bool, row: &mut [Quad], dist: &[f32], scratch: &mut Scratch, r: f64) {
     #[cfg(target_arch = "x86_64")]
     if avx2 {
         // SAFETY: `avx2` comes from `avx2_available`, which checked AVX2 at run time.
         #[allow(unsafe_code)]
         unsafe {
-            box_row_avx2(row, c, prefix, r)
+            box_row_avx2(row, dist, scratch, r)
         };
         return;
     }
     let _ = avx2;
-    box_row(row, c, prefix, r);
+    box_row(row, dist, scratch, r);
+}
+
+/// A line's coordinates and prefix sums, reused from one line to the next.
+#[derive(Default)]
+struct Scratch {
+    coord: Vec<f64>,
+    prefix: Vec<[f64; 4]>,
 }
 
 /// [`box_row`] compiled for AVX2, where a pixel's four f64 sums are one register. The
@@ -265,16 +284,27 @@ fn box_line(avx2: bool, row: &mut [Quad], c: &[f64], prefix: &mut Vec<[f64; 4]>,
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[allow(unsafe_code)]
-unsafe fn box_row_avx2(row: &mut [Quad], c: &[f64], prefix: &mut Vec<[f64; 4]>, r: f64) {
-    box_row(row, c, prefix, r);
+unsafe fn box_row_avx2(row: &mut [Quad], dist: &[f32], scratch: &mut Scratch, r: f64) {
+    box_row(row, dist, scratch, r);
 }
 
-/// One row of [`box_rows`]: `c` holds the row's coordinates, `prefix` is scratch.
+/// One row of [`box_rows`]: `dist` joins each pixel to the previous one.
 #[inline(always)]
-fn box_row(row: &mut [Quad], c: &[f64], prefix: &mut Vec<[f64; 4]>, r: f64) {
+fn box_row(row: &mut [Quad], dist: &[f32], scratch: &mut Scratch, r: f64) {
     let norm = 1.0 / (2.0 * r);
-    let n = c.len();
-    // Sized once per row length and written by index.
+    let n = dist.len();
+    let Scratch { coord, prefix } = scratch;
+    // Transformed-domain coordinates, in f64 so that long rows keep the sub-pixel
+    // differences; sized once per line length and written by index.
+    coord.resize(n, 0.0);
+    let mut t = 0.0f64;
+    for (x, (c, &d)) in coord.iter_mut().zip(dist).enumerate() {
+        if x > 0 {
+            t += f64::from(d);
+        }
+        *c = t;
+    }
+    let c = &coord[..];
     prefix.resize(n + 1, [0.0; 4]);
     let mut acc = [0.0f64; 4];
     for (p, v) in prefix[1..].iter_mut().zip(row.iter()) {
