@@ -14,6 +14,7 @@ use rayon::prelude::*;
 
 use super::bilateral::Guide;
 use super::plane::Plane;
+use super::reuse::Pool;
 
 /// Pixels per block: one AVX2 vector of f32.
 const LANES: usize = 8;
@@ -41,8 +42,24 @@ impl Padded {
         let d = guide.dims;
         // Plane k < d is guide dimension k, then the channels, then the weight.
         let mut planes: Vec<Vec<f32>> = (0..d + channels.len() + 1).map(|_| Vec::new()).collect();
+        for out in &mut planes {
+            *out = PLANES.take(width * rows);
+        }
         planes.par_iter_mut().enumerate().for_each(|(k, out)| {
-            *out = vec![0.0f32; width * rows];
+            if out.is_empty() {
+                *out = vec![0.0f32; width * rows];
+            } else {
+                // A kept buffer: only the border has to be cleared, the inside is
+                // written below.
+                let (top, rest) = out.split_at_mut(radius * width);
+                top.fill(0.0);
+                let (inside, bottom) = rest.split_at_mut(h * width);
+                bottom.fill(0.0);
+                for row in inside.chunks_mut(width) {
+                    row[..radius].fill(0.0);
+                    row[radius + w..].fill(0.0);
+                }
+            }
             for (y, row) in out.chunks_mut(width).skip(radius).take(h).enumerate() {
                 let dst = &mut row[radius..radius + w];
                 let wt = &weight.data[y * w..(y + 1) * w];
@@ -72,6 +89,18 @@ impl Padded {
             channels,
             weight,
         }
+    }
+}
+
+/// The padded planes (9 × 13 MB at 2048×1536 with the 6-D guide), kept for the next filter.
+static PLANES: Pool<f32> = Pool::new(256 << 20);
+
+impl Drop for Padded {
+    fn drop(&mut self) {
+        for v in self.guide.drain(..).chain(self.channels.drain(..)) {
+            PLANES.keep(v);
+        }
+        PLANES.keep(std::mem::take(&mut self.weight));
     }
 }
 

@@ -16,11 +16,10 @@
 //! percent, so `bilateral.rs` takes exact sums there (`bilateral_lanes.rs`); its tests
 //! measure both against the brute-force reference.
 
-use std::sync::{Mutex, PoisonError};
-
 use rayon::prelude::*;
 
 use super::plane::{transpose_cells, Plane};
+use super::reuse::Pool;
 
 /// Distance across a mask edge: large enough that `a^d` underflows to 0.
 const CUT: f32 = 1.0e4;
@@ -93,9 +92,9 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
         .map(<[usize]>::to_vec)
         .collect();
     let mut sw = Plane::new(0, 0);
-    let mut spare = take_quads(w * h);
+    let mut spare = QUADS.take(w * h);
     for group in &groups {
-        let mut quads = take_quads(w * h);
+        let mut quads = QUADS.take(w * h);
         quads.resize(w * h, [0.0; 4]);
         quads.par_iter_mut().enumerate().for_each(|(i, q)| {
             let wt = weight.data[i];
@@ -124,43 +123,14 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
                     *o = if *s > 1e-9 { q[k] / s } else { 0.0 };
                 });
         }
-        keep_quads(quads);
+        QUADS.keep(quads);
     }
-    keep_quads(spare);
+    QUADS.keep(spare);
     sw
 }
 
-/// Image-sized buffers of earlier calls, kept for the next one (up to [`KEEP_BYTES`]):
-/// fresh memory costs a page fault and the kernel's zeroing per 4 KiB page, which was a
-/// fifth of a filter's time on the station, and the daemon and every style sheet filter
-/// images of one size again and again.
-static SPARE_QUADS: Mutex<Vec<Vec<Quad>>> = Mutex::new(Vec::new());
-const KEEP_BYTES: usize = 512 << 20;
-
-/// A kept buffer of exactly `len` cells (any contents), or an empty one.
-fn take_quads(len: usize) -> Vec<Quad> {
-    let mut kept = SPARE_QUADS.lock().unwrap_or_else(PoisonError::into_inner);
-    kept.iter()
-        .position(|v| v.len() == len)
-        .map_or_else(Vec::new, |i| kept.swap_remove(i))
-}
-
-/// Keep `v` for a later [`take_quads`], dropping the oldest buffers beyond [`KEEP_BYTES`].
-fn keep_quads(v: Vec<Quad>) {
-    if v.is_empty() {
-        return;
-    }
-    let mut kept = SPARE_QUADS.lock().unwrap_or_else(PoisonError::into_inner);
-    kept.push(v);
-    while kept
-        .iter()
-        .map(|k| k.len() * std::mem::size_of::<Quad>())
-        .sum::<usize>()
-        > KEEP_BYTES
-    {
-        kept.remove(0);
-    }
-}
+/// The filter's two image-sized buffers (100 MiB at 2048×1536), kept for the next call.
+static QUADS: Pool<Quad> = Pool::new(512 << 20);
 
 /// The three box passes, rows and columns, of [`filter`] on the row-major `quads` (a
 /// `size.0`×`size.1` image; `spare` is the other buffer of the passes that change the

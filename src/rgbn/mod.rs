@@ -19,6 +19,7 @@ pub mod mesh;
 pub mod plane;
 pub mod png_out;
 pub mod pyramid;
+pub mod reuse;
 pub mod segment;
 pub mod synthetic;
 
