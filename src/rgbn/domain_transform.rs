@@ -202,7 +202,7 @@ fn box_across(src: &[Quad], size: (usize, usize), dist: &[f32], dst: &mut Vec<Qu
     if dst.len() != src.len() {
         *dst = vec![[0.0; 4]; src.len()];
     }
-    if sh == 0 {
+    if sw == 0 || sh == 0 {
         return;
     }
     dst.par_chunks_mut(STRIP * sh)
@@ -383,6 +383,18 @@ mod tests {
                     "plane {k} at {i}"
                 );
             }
+        }
+    }
+
+    /// Empty images (no rows, or rows of no pixels) come back empty, in every layout.
+    #[test]
+    fn empty_images_filter_to_nothing() {
+        for (w, h) in [(0, 5), (5, 0), (0, 0)] {
+            let mask = vec![true; w * h];
+            let d = DomainDistances::new(w, h, &[], 0, &mask, 3.0);
+            let mut c = vec![Plane::new(w, h)];
+            let sw = filter(&mut c, &Plane::new(w, h), &d, 3.0);
+            assert!(sw.data.is_empty() && c[0].data.is_empty());
         }
     }
 }
