@@ -90,9 +90,11 @@ impl Guide {
                 .map(|i| [s[0].data[i], s[1].data[i], s[2].data[i]])
                 .collect()
         });
-        let mut data = vec![0.0f32; n * dims];
+        let mut data = super::reuse::floats(n * dims);
         data.par_chunks_mut(dims.max(1)).enumerate().for_each(|(i, g)| {
-            if dims == 0 || !rgbn.mask[i] {
+            if !rgbn.mask[i] {
+                // Written even outside the mask: the buffer may be a kept one.
+                g.fill(0.0);
                 return;
             }
             let mut k = 0;
@@ -111,6 +113,12 @@ impl Guide {
             }
         });
         Self { dims, data }
+    }
+}
+
+impl Drop for Guide {
+    fn drop(&mut self) {
+        super::reuse::FLOATS.keep(std::mem::take(&mut self.data));
     }
 }
 

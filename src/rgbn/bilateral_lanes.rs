@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use super::bilateral::Guide;
 use super::plane::Plane;
-use super::reuse::Pool;
+use super::reuse::FLOATS;
 
 /// Pixels per block: one AVX2 vector of f32.
 const LANES: usize = 8;
@@ -42,8 +42,10 @@ impl Padded {
         let d = guide.dims;
         // Plane k < d is guide dimension k, then the channels, then the weight.
         let mut planes: Vec<Vec<f32>> = (0..d + channels.len() + 1).map(|_| Vec::new()).collect();
+        // The padded planes (9 × 13 MB at 2048×1536 with the 6-D guide) are kept from
+        // one filter to the next.
         for out in &mut planes {
-            *out = PLANES.take(width * rows);
+            *out = FLOATS.take(width * rows);
         }
         planes.par_iter_mut().enumerate().for_each(|(k, out)| {
             if out.is_empty() {
@@ -92,15 +94,12 @@ impl Padded {
     }
 }
 
-/// The padded planes (9 × 13 MB at 2048×1536 with the 6-D guide), kept for the next filter.
-static PLANES: Pool<f32> = Pool::new(256 << 20);
-
 impl Drop for Padded {
     fn drop(&mut self) {
         for v in self.guide.drain(..).chain(self.channels.drain(..)) {
-            PLANES.keep(v);
+            FLOATS.keep(v);
         }
-        PLANES.keep(std::mem::take(&mut self.weight));
+        FLOATS.keep(std::mem::take(&mut self.weight));
     }
 }
 

@@ -19,7 +19,7 @@
 use rayon::prelude::*;
 
 use super::plane::{transpose_cells, Plane};
-use super::reuse::Pool;
+use super::reuse::{self, Pool};
 
 /// Distance across a mask edge: large enough that `a^d` underflows to 0.
 const CUT: f32 = 1.0e4;
@@ -53,15 +53,21 @@ impl DomainDistances {
             }
             (1.0 + sigma_spatial_px * sigma_spatial_px * d2(i, j)).sqrt()
         };
-        let dh = (0..n)
-            .into_par_iter()
-            .map(|i| if i % width == 0 { CUT } else { dist(i, i - 1) })
-            .collect();
-        let dv = (0..n)
-            .into_par_iter()
-            .map(|i| if i < width { CUT } else { dist(i, i - width) })
-            .collect();
+        let (mut dh, mut dv) = (reuse::floats(n), reuse::floats(n));
+        dh.par_iter_mut()
+            .enumerate()
+            .for_each(|(i, o)| *o = if i % width == 0 { CUT } else { dist(i, i - 1) });
+        dv.par_iter_mut()
+            .enumerate()
+            .for_each(|(i, o)| *o = if i < width { CUT } else { dist(i, i - width) });
         Self { width, height, dh, dv }
+    }
+}
+
+impl Drop for DomainDistances {
+    fn drop(&mut self) {
+        reuse::FLOATS.keep(std::mem::take(&mut self.dh));
+        reuse::FLOATS.keep(std::mem::take(&mut self.dv));
     }
 }
 

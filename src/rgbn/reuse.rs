@@ -8,6 +8,20 @@
 
 use std::sync::{Mutex, PoisonError};
 
+/// Image-sized f32 buffers shared by the filters (guides, neighbour distances, padded
+/// planes). A buffer is handed back only for its exact length, so users cannot mix up.
+pub static FLOATS: Pool<f32> = Pool::new(512 << 20);
+
+/// A kept f32 buffer of `len` elements (stale contents), or a zeroed new one.
+pub fn floats(len: usize) -> Vec<f32> {
+    let v = FLOATS.take(len);
+    if v.len() == len {
+        v
+    } else {
+        vec![0.0; len]
+    }
+}
+
 /// Released buffers of `T`, at most `cap_bytes` of them.
 #[derive(Debug)]
 pub struct Pool<T> {
