@@ -98,10 +98,9 @@ pub fn filter(channels: &mut [Plane], weight: &Plane, d: &DomainDistances, sigma
         .map(<[usize]>::to_vec)
         .collect();
     let mut sw = Plane::new(0, 0);
-    let mut spare = QUADS.take(w * h);
+    let mut spare = QUADS.take_or(w * h, [0.0; 4]);
     for group in &groups {
-        let mut quads = QUADS.take(w * h);
-        quads.resize(w * h, [0.0; 4]);
+        let mut quads = QUADS.take_or(w * h, [0.0; 4]);
         quads.par_iter_mut().enumerate().for_each(|(i, q)| {
             let wt = weight.data[i];
             *q = [0.0; 4];
@@ -205,6 +204,7 @@ fn box_across(src: &[Quad], size: (usize, usize), dist: &[f32], dst: &mut Vec<Qu
     let (sw, sh) = size;
     let r = f64::from(radius.max(0.5));
     let avx2 = crate::ps::block::avx2_available();
+    // `filter` hands in a buffer of the image's size; anything else is replaced.
     if dst.len() != src.len() {
         *dst = vec![[0.0; 4]; src.len()];
     }

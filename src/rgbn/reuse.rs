@@ -14,12 +14,7 @@ pub static FLOATS: Pool<f32> = Pool::new(512 << 20);
 
 /// A kept f32 buffer of `len` elements (stale contents), or a zeroed new one.
 pub fn floats(len: usize) -> Vec<f32> {
-    let v = FLOATS.take(len);
-    if v.len() == len {
-        v
-    } else {
-        vec![0.0; len]
-    }
+    FLOATS.take_or(len, 0.0)
 }
 
 /// Released buffers of `T`, at most `cap_bytes` of them.
@@ -43,6 +38,19 @@ impl<T> Pool<T> {
         kept.iter()
             .position(|v| v.len() == len)
             .map_or_else(Vec::new, |i| kept.swap_remove(i))
+    }
+
+    /// [`Pool::take`], or a new buffer of `len` copies of `fill` when none is kept.
+    pub fn take_or(&self, len: usize, fill: T) -> Vec<T>
+    where
+        T: Clone,
+    {
+        let v = self.take(len);
+        if v.len() == len {
+            v
+        } else {
+            vec![fill; len]
+        }
     }
 
     /// Keep `v` for a later [`Pool::take`].
@@ -75,5 +83,6 @@ mod tests {
         pool.keep(vec![1; 50]);
         assert!(pool.take(60).is_empty());
         assert_eq!(pool.take(50), vec![1; 50]);
+        assert_eq!(pool.take_or(3, 9), vec![9; 3]);
     }
 }
