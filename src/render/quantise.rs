@@ -10,7 +10,7 @@ use super::canvas::{paint_masked, Canvas};
 use super::toon::{toon_normals, toon_tone};
 use super::Ctx;
 use crate::rgbn::bilateral::{bilateral_albedo, BilateralParams, Method};
-use crate::rgbn::lab::{lab_from_linear_rgb, linear_rgb_from_lab};
+use crate::rgbn::lab::{lab_from_linear_rgb, lab_from_linear_rgb_into, linear_rgb_from_lab};
 use crate::rgbn::synthetic::hash_noise;
 
 crate::style_params! {
@@ -163,15 +163,16 @@ pub fn quantised_albedo(ctx: &Ctx<'_>, p: &QuantiseParams) -> (Vec<[f32; 3]>, Ve
     // Lab is needed at the sampled pixels to fit the palette and at every pixel once
     // to assign it, so it is computed where it is used rather than stored.
     let inv_white = 1.0 / ctx.white.max(1e-6);
-    let lab_at = |i: usize| {
-        lab_from_linear_rgb(smoothed[i].map(|v| {
+    let rgb_at = |i: usize| {
+        smoothed[i].map(|v| {
             if v.is_finite() {
                 (v * inv_white).clamp(0.0, 1.0)
             } else {
                 0.0
             }
-        }))
+        })
     };
+    let lab_at = |i: usize| lab_from_linear_rgb(rgb_at(i));
     let inside: Vec<usize> = (0..rgbn.pixels()).filter(|&i| rgbn.mask[i]).collect();
     let step = (inside.len() / p.sample.max(1)).max(1);
     let sample: Vec<[f32; 3]> = inside.iter().step_by(step).map(|&i| lab_at(i)).collect();
@@ -182,7 +183,9 @@ pub fn quantised_albedo(ctx: &Ctx<'_>, p: &QuantiseParams) -> (Vec<[f32; 3]>, Ve
         const CHUNK: usize = 1024;
         out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
             let i0 = c * CHUNK;
-            let lab: Vec<[f32; 3]> = (i0..i0 + o.len()).map(lab_at).collect();
+            let rgb: Vec<[f32; 3]> = (i0..i0 + o.len()).map(rgb_at).collect();
+            let mut lab = vec![[0.0f32; 3]; rgb.len()];
+            lab_from_linear_rgb_into(&rgb, &mut lab);
             let k = nearest_many(&lab, &centres);
             for (j, px) in o.iter_mut().enumerate() {
                 if rgbn.mask[i0 + j] {

@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use super::domain_transform::{self, DomainDistances};
 use super::filter::{normal_of_gradient, Gradient, NZ_MIN};
-use super::lab::lab_from_linear_rgb;
+use super::lab::lab_from_linear_rgb_into;
 use super::plane::Plane;
 use super::Rgbn;
 
@@ -49,6 +49,20 @@ impl Default for BilateralParams {
     }
 }
 
+/// Pixels per parallel chunk of [`Guide::new`], converted to L*a*b* together.
+const GUIDE_CHUNK_PX: usize = 512;
+
+/// L*a*b* of `rgb_of(i)` for every pixel `i < n`, in parallel chunks.
+fn lab_of_pixels(n: usize, rgb_of: impl Fn(usize) -> [f32; 3] + Sync) -> Vec<[f32; 3]> {
+    let mut lab = vec![[0.0f32; 3]; n];
+    lab.par_chunks_mut(GUIDE_CHUNK_PX).enumerate().for_each(|(c, out)| {
+        let i0 = c * GUIDE_CHUNK_PX;
+        let rgb: Vec<[f32; 3]> = (i0..i0 + out.len()).map(&rgb_of).collect();
+        lab_from_linear_rgb_into(&rgb, out);
+    });
+    lab
+}
+
 /// The scaled guide: `dims` values per pixel, row-major.
 #[derive(Debug, Clone)]
 pub struct Guide {
@@ -70,18 +84,17 @@ impl Guide {
             (use_n && sm > 0.0).then(|| Gradient::from_rgbn(rgbn, NZ_MIN).smooth_full(sm).normals(&rgbn.mask));
         let normals = smoothed_normals.as_deref().unwrap_or(&rgbn.normal);
         let inv_white = 1.0 / white.max(1e-6);
-        let lab_of = |i: usize| {
-            let a = rgbn.albedo[i].map(|v| {
+        let scaled = |i: usize| {
+            rgbn.albedo[i].map(|v| {
                 if v.is_finite() {
                     (v * inv_white).clamp(0.0, 4.0)
                 } else {
                     0.0
                 }
-            });
-            lab_from_linear_rgb(a)
+            })
         };
         let smoothed_lab: Option<Vec<[f32; 3]>> = (use_c && sm > 0.0).then(|| {
-            let lab: Vec<[f32; 3]> = (0..n).into_par_iter().map(lab_of).collect();
+            let lab = lab_of_pixels(n, scaled);
             let planes: Vec<Plane> = (0..3).map(|c| Plane::from_fn(w, h, |i| lab[i][c])).collect();
             let wt = super::filter::mask_plane(w, h, &rgbn.mask);
             let s = super::plane::smooth_weighted(&planes, &wt, sm).full(w, h);
@@ -91,24 +104,44 @@ impl Guide {
                 .collect()
         });
         let mut data = super::reuse::floats(n * dims);
-        data.par_chunks_mut(dims.max(1)).enumerate().for_each(|(i, g)| {
-            if !rgbn.mask[i] {
-                // Written even outside the mask: the buffer may be a kept one.
-                g.fill(0.0);
-                return;
-            }
-            let mut k = 0;
+        let per_chunk = GUIDE_CHUNK_PX * dims.max(1);
+        data.par_chunks_mut(per_chunk).enumerate().for_each(|(c, chunk)| {
+            let i0 = c * GUIDE_CHUNK_PX;
+            let len = chunk.len() / dims.max(1);
+            // The chunk's L*a*b*, converted together (see `lab_from_linear_rgb_into`).
+            let mut lab = [[0.0f32; 3]; GUIDE_CHUNK_PX];
+            let lab = &mut lab[..len];
             if use_c {
-                let lab = smoothed_lab.as_ref().map_or_else(|| lab_of(i), |l| l[i]);
-                for v in lab {
-                    g[k] = v / params.sigma_colour_lab;
-                    k += 1;
+                match &smoothed_lab {
+                    Some(l) => lab.copy_from_slice(&l[i0..i0 + len]),
+                    None => {
+                        let mut rgb = [[0.0f32; 3]; GUIDE_CHUNK_PX];
+                        for (j, px) in rgb[..len].iter_mut().enumerate() {
+                            *px = scaled(i0 + j);
+                        }
+                        lab_from_linear_rgb_into(&rgb[..len], lab);
+                    }
                 }
             }
-            if use_n {
-                for v in normals[i] {
-                    g[k] = if v.is_finite() { v / params.sigma_normal } else { 0.0 };
-                    k += 1;
+            for (j, g) in chunk.chunks_mut(dims.max(1)).enumerate() {
+                let i = i0 + j;
+                if !rgbn.mask[i] {
+                    // Written even outside the mask: the buffer may be a kept one.
+                    g.fill(0.0);
+                    continue;
+                }
+                let mut k = 0;
+                if use_c {
+                    for v in lab[j] {
+                        g[k] = v / params.sigma_colour_lab;
+                        k += 1;
+                    }
+                }
+                if use_n {
+                    for v in normals[i] {
+                        g[k] = if v.is_finite() { v / params.sigma_normal } else { 0.0 };
+                        k += 1;
+                    }
                 }
             }
         });

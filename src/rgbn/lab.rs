@@ -16,6 +16,75 @@ pub fn lab_from_linear_rgb(rgb: [f32; 3]) -> [f32; 3] {
     [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
 }
 
+/// [`lab_from_linear_rgb`] of every pixel of `rgb` into `out` (the same length), with
+/// results identical to the last bit. Every filter's guide, the segmentation and the
+/// palette convert millions of pixels; one at a time the branches of `lab_f` and the
+/// divisions of the cube root run scalar, while here [`LAB_LANES`] pixels go through
+/// each step together in straight-line code that the compiler vectorises.
+pub fn lab_from_linear_rgb_into(rgb: &[[f32; 3]], out: &mut [[f32; 3]]) {
+    assert_eq!(rgb.len(), out.len(), "one L*a*b* value per pixel");
+    let mut src = rgb.chunks_exact(LAB_LANES);
+    let mut dst = out.chunks_exact_mut(LAB_LANES);
+    for (s, d) in (&mut src).zip(&mut dst) {
+        let s: &[[f32; 3]; LAB_LANES] = s.try_into().expect("a full chunk");
+        let d: &mut [[f32; 3]; LAB_LANES] = d.try_into().expect("a full chunk");
+        *d = lab_lanes(s);
+    }
+    for (s, d) in src.remainder().iter().zip(dst.into_remainder()) {
+        *d = lab_from_linear_rgb(*s);
+    }
+}
+
+/// Pixels per step of [`lab_from_linear_rgb_into`]: two AVX vectors.
+pub const LAB_LANES: usize = 16;
+
+/// [`lab_from_linear_rgb`] of `LAB_LANES` pixels, lane by lane in planar arrays: the
+/// same operations in the same order, with both sides of `lab_f` computed and one
+/// selected.
+#[inline]
+fn lab_lanes(rgb: &[[f32; 3]; LAB_LANES]) -> [[f32; 3]; LAB_LANES] {
+    type Lanes = [f32; LAB_LANES];
+    let chan = |c: usize| -> Lanes {
+        std::array::from_fn(|l| {
+            let v = rgb[l][c];
+            if v.is_finite() {
+                v.max(0.0)
+            } else {
+                0.0
+            }
+        })
+    };
+    let (r, g, b) = (chan(0), chan(1), chan(2));
+    let mix = |k: [f32; 3], scale: f32| -> Lanes {
+        std::array::from_fn(|l| (k[0] * r[l] + k[1] * g[l] + k[2] * b[l]) / scale)
+    };
+    let fx = lab_f_lanes(mix([0.412_456_4, 0.357_576_1, 0.180_437_5], 0.950_47));
+    let fy = lab_f_lanes(mix([0.212_672_9, 0.715_152_2, 0.072_175], 1.0));
+    let fz = lab_f_lanes(mix([0.019_333_9, 0.119_192, 0.950_304_1], 1.088_83));
+    std::array::from_fn(|l| [116.0 * fy[l] - 16.0, 500.0 * (fx[l] - fy[l]), 200.0 * (fy[l] - fz[l])])
+}
+
+/// [`lab_f`] lane-wise. The cube root of a lane below the knee is computed and
+/// discarded; it is finite there (t ≥ 0), so nothing traps or leaks into the result.
+#[inline]
+fn lab_f_lanes(t: [f32; LAB_LANES]) -> [f32; LAB_LANES] {
+    let mut y: [f32; LAB_LANES] = std::array::from_fn(|l| f32::from_bits(t[l].to_bits() / 3 + 0x2A51_2CE3));
+    for _ in 0..2 {
+        for l in 0..LAB_LANES {
+            let y3 = y[l] * y[l] * y[l];
+            y[l] *= (y3 + 2.0 * t[l]) / (2.0 * y3 + t[l]);
+        }
+    }
+    std::array::from_fn(|l| {
+        let linear = t[l] / (3.0 * DELTA * DELTA) + 4.0 / 29.0;
+        if t[l] > DELTA * DELTA * DELTA {
+            y[l]
+        } else {
+            linear
+        }
+    })
+}
+
 /// L*a*b* back to linear sRGB, clamped to be non-negative (out-of-gamut colours are
 /// brought back to the nearest displayable one per channel).
 pub fn linear_rgb_from_lab(lab: [f32; 3]) -> [f32; 3] {
@@ -92,6 +161,28 @@ mod tests {
             let (got, want) = (cbrt_positive(t), f64::from(t).cbrt());
             assert!((f64::from(got) - want).abs() <= 3e-7 * want, "{t}: {got} vs {want}");
             t *= 1.0007;
+        }
+    }
+
+    /// The batch conversion is the one-pixel conversion, bit for bit, on both sides of
+    /// the knee, at zero, out of range and on non-finite input, in full chunks and in
+    /// the remainder.
+    #[test]
+    fn batch_matches_one_pixel_bit_for_bit() {
+        let mut rgb: Vec<[f32; 3]> = (0..4099)
+            .map(|i| {
+                let f = i as f32;
+                [(f * 0.37).sin().abs() * 1.3, (f * 0.011).fract(), (f * 1e-4).powi(3)]
+            })
+            .collect();
+        rgb[5] = [f32::NAN, f32::INFINITY, -1.0];
+        rgb[17] = [0.0; 3];
+        rgb[4098] = [DELTA * DELTA * DELTA; 3];
+        let mut out = vec![[0.0f32; 3]; rgb.len()];
+        lab_from_linear_rgb_into(&rgb, &mut out);
+        for (i, (&c, &got)) in rgb.iter().zip(&out).enumerate() {
+            let want = lab_from_linear_rgb(c);
+            assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "pixel {i}: {c:?}");
         }
     }
 
