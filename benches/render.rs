@@ -10,6 +10,10 @@ use criterion::{criterion_group, Criterion};
 use rgbn::render::{render, RenderOptions, STYLES};
 use rgbn::rgbn::{synthetic, Rgbn};
 
+/// The allocator the binary runs with (see `rgbn::huge_pages`).
+#[global_allocator]
+static ALLOCATOR: rgbn::huge_pages::HugePages = rgbn::huge_pages::HugePages;
+
 fn scene() -> Rgbn {
     let mut scene = synthetic::demo(2048, 1536);
     synthetic::add_normal_noise(&mut scene, 0.035, 1);

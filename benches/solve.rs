@@ -6,6 +6,10 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 use rgbn::ps::{self, synth, Method, SolveOptions};
 
+/// The allocator the binary runs with (see `rgbn::huge_pages`).
+#[global_allocator]
+static ALLOCATOR: rgbn::huge_pages::HugePages = rgbn::huge_pages::HugePages;
+
 fn bench(c: &mut Criterion) {
     let (w, h, k) = (512, 384, 32);
     let (stack, lights) = synth::stack(w, h, k, 7).expect("synthetic stack");

@@ -28,6 +28,7 @@ pub mod daemon;
 pub mod dome;
 pub mod error;
 pub mod geom;
+pub mod huge_pages;
 pub mod pipeline;
 pub mod ps;
 pub mod render;

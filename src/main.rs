@@ -6,6 +6,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+/// Image-sized buffers in transparent huge pages (see `rgbn::huge_pages`).
+#[global_allocator]
+static ALLOCATOR: rgbn::huge_pages::HugePages = rgbn::huge_pages::HugePages;
+
 /// rgbn: a capture-to-render photometric-stereo station.
 ///
 /// Drives a camera and a light dome (or the simulator), calibrates lights from a mirror
