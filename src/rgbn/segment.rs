@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use super::counting_sort::bucket_by;
 use super::filter::{gradient_of_normal, normal_of_gradient, NZ_MIN};
-use super::lab::lab_from_linear_rgb;
+use super::lab::lab_from_linear_rgb_into;
 use super::plane::gaussian_taps;
 use super::Rgbn;
 
@@ -235,14 +235,24 @@ fn edge_weights(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Vec<u32> {
     let span = 2 * r + 1;
     let inv = 1.0 / white.max(1e-6);
     let (cw, nw) = (params.colour_weight, params.normal_weight);
-    // Masked L*, a*, b*, p, q and the weight.
-    let raw = |i: usize| -> [f32; 6] {
-        if !rgbn.mask[i] {
-            return [0.0; 6];
+    // Masked L*, a*, b*, p, q and the weight of one row, into `src` past its `r` zero
+    // pixels of padding; the row's colours are converted to L*a*b* together.
+    let raw_row = |y: usize, rgb: &mut [[f32; 3]], lab: &mut [[f32; 3]], src: &mut [f32]| {
+        let row = y * w..(y + 1) * w;
+        for (o, a) in rgb.iter_mut().zip(&rgbn.albedo[row.clone()]) {
+            *o = a.map(|v| if v.is_finite() { v * inv } else { 0.0 });
         }
-        let [l, a, b] = lab_from_linear_rgb(rgbn.albedo[i].map(|v| if v.is_finite() { v * inv } else { 0.0 }));
-        let (p, q) = gradient_of_normal(rgbn.normal[i], NZ_MIN);
-        [l, a, b, p, q, 1.0]
+        lab_from_linear_rgb_into(rgb, lab);
+        for (x, i) in row.enumerate() {
+            let f = if rgbn.mask[i] {
+                let [l, a, b] = lab[x];
+                let (p, q) = gradient_of_normal(rgbn.normal[i], NZ_MIN);
+                [l, a, b, p, q, 1.0]
+            } else {
+                [0.0; 6]
+            };
+            src[6 * (x + r)..6 * (x + r + 1)].copy_from_slice(&f);
+        }
     };
     let dist = |f: &[f32; 6], g: &[f32; 6]| -> u32 {
         let d = (0..6).map(|c| (f[c] - g[c]).powi(2)).sum::<f32>().sqrt();
@@ -265,6 +275,7 @@ fn edge_weights(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Vec<u32> {
             // edges of row y1 - 1 reach one row out.
             let (fa, fb) = (y0.saturating_sub(1), (y1 + 1).min(h));
             let mut src = vec![0.0f32; 6 * (w + 2 * r)];
+            let (mut rgb_row, mut lab_row) = (vec![[0.0f32; 3]; w], vec![[0.0f32; 3]; w]);
             let mut horiz = vec![0.0f32; 6 * w * span];
             let mut acc = vec![0.0f32; 6 * w];
             let mut feat = vec![[0.0f32; 6]; 3 * w];
@@ -308,9 +319,7 @@ fn edge_weights(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Vec<u32> {
             for y in fa..fb {
                 // Horizontal pass of every row the vertical taps of row y reach.
                 while next <= (y + r).min(h - 1) {
-                    for x in 0..w {
-                        src[6 * (x + r)..6 * (x + r + 1)].copy_from_slice(&raw(next * w + x));
-                    }
+                    raw_row(next, &mut rgb_row, &mut lab_row, &mut src);
                     let dst = &mut horiz[(next % span) * 6 * w..(next % span + 1) * 6 * w];
                     dst.fill(0.0);
                     for (t, &tap) in taps.iter().enumerate() {
