@@ -163,27 +163,72 @@ fn half_angle(c: f32, s: f32) -> [f32; 2] {
 const VALID: f32 = 0.05;
 
 impl CurvatureField {
-    /// Curvature of one smoothed level (`channels` = p, q).
+    /// Curvature of one smoothed level (`channels` = p, q). Each row's results go
+    /// straight into the nine planes; a full-resolution image of [`Local`]s would be
+    /// 36 bytes a pixel of fresh memory written, read and freed again.
     pub fn from_smoothed(s: &Smoothed) -> Self {
-        let locals = Self::per_point(s, local_from_derivatives);
-        Self::from_locals(s, &locals)
+        let (w, h) = (s.weight.width, s.weight.height);
+        let mut planes: [Vec<f32>; 9] = std::array::from_fn(|_| vec![0.0; w * h]);
+        {
+            let mut chunks: Vec<_> = planes.iter_mut().map(|p| p.chunks_mut(w.max(1))).collect();
+            let rows: Vec<[&mut [f32]; 9]> = (0..if w == 0 { 0 } else { h })
+                .map(|_| std::array::from_fn(|k| chunks[k].next().expect("a row of every plane")))
+                .collect();
+            Self::per_point(s, local_from_derivatives, rows, |row, x, l: Local| {
+                let v = [
+                    l.mean, l.gauss, l.k1, l.k2, l.e1[0], l.e1[1], l.e2[0], l.e2[1], l.radial,
+                ];
+                for (r, v) in row.iter_mut().zip(v) {
+                    r[x] = v;
+                }
+            });
+        }
+        let [mean, gauss, k1, k2, e1x, e1y, e2x, e2y, radial] = planes.map(|data| Plane {
+            width: w,
+            height: h,
+            data,
+        });
+        Self {
+            width: w,
+            height: h,
+            factor: s.factor,
+            weight: s.weight.clone(),
+            mean,
+            gauss,
+            k1,
+            k2,
+            e1x,
+            e1y,
+            e2x,
+            e2y,
+            radial,
+        }
     }
 
     /// Only the mean curvature of one smoothed level (the same values as
     /// `from_smoothed(s).mean`, without the principal directions), on the level's grid.
     pub fn mean_of_smoothed(s: &Smoothed) -> Plane {
-        let data = Self::per_point(s, mean_from_derivatives);
+        let (w, h) = (s.weight.width, s.weight.height);
+        let mut data = vec![0.0f32; w * h];
+        let rows: Vec<&mut [f32]> = data.chunks_mut(w.max(1)).collect();
+        Self::per_point(s, mean_from_derivatives, rows, |row, x, v| row[x] = v);
         Plane {
-            width: s.weight.width,
-            height: s.weight.height,
+            width: w,
+            height: h,
             data,
         }
     }
 
-    /// `f(p, q, ∂n/∂x, ∂n/∂y)` at every grid point with data (default elsewhere). The
-    /// unit normals are computed once per point (each is used by up to five
-    /// differences), and a point's validity travels with its normal.
-    fn per_point<T: Default + Send>(s: &Smoothed, f: impl Fn(f32, f32, [f32; 3], [f32; 3]) -> T + Sync) -> Vec<T> {
+    /// `put(rows[y], x, f(p, q, ∂n/∂x, ∂n/∂y))` at every grid point with data (the
+    /// rows start zeroed, and points without data are left so). The unit normals are
+    /// computed once per point (each is used by up to five differences), and a point's
+    /// validity travels with its normal.
+    fn per_point<T, R: Send>(
+        s: &Smoothed,
+        f: impl Fn(f32, f32, [f32; 3], [f32; 3]) -> T + Sync,
+        rows: Vec<R>,
+        put: impl Fn(&mut R, usize, T) + Sync,
+    ) {
         let (w, h) = (s.weight.width, s.weight.height);
         let (p, q) = (&s.channels[0], &s.channels[1]);
         let spacing = s.factor as f32;
@@ -191,14 +236,12 @@ impl CurvatureField {
             .into_par_iter()
             .map(|i| (s.weight.data[i] > VALID).then(|| normal_of_gradient(p.data[i], q.data[i])))
             .collect();
-        let mut out: Vec<T> = Vec::with_capacity(w * h);
-        (0..w * h)
-            .into_par_iter()
-            .map(|i| {
+        rows.into_par_iter().enumerate().for_each(|(y, mut row)| {
+            for x in 0..w {
+                let i = y * w + x;
                 let Some(c) = normals[i] else {
-                    return T::default();
+                    continue;
                 };
-                let (x, y) = (i % w, i / w);
                 // Central difference, one-sided at mask and image edges.
                 let diff = |a: Option<[f32; 3]>, b: Option<[f32; 3]>| -> [f32; 3] {
                     match (a, b) {
@@ -215,34 +258,9 @@ impl CurvatureField {
                 let dn_dx = diff(right, left);
                 // y is up: the derivative along y is minus the one along rows.
                 let dn_dy = diff(up, down);
-                f(p.data[i], q.data[i], dn_dx, dn_dy)
-            })
-            .collect_into_vec(&mut out);
-        out
-    }
-
-    fn from_locals(s: &Smoothed, locals: &[Local]) -> Self {
-        let (w, h) = (s.weight.width, s.weight.height);
-        let plane = |f: fn(&Local) -> f32| Plane {
-            width: w,
-            height: h,
-            data: locals.par_iter().map(f).collect(),
-        };
-        Self {
-            width: w,
-            height: h,
-            factor: s.factor,
-            weight: s.weight.clone(),
-            mean: plane(|l| l.mean),
-            gauss: plane(|l| l.gauss),
-            k1: plane(|l| l.k1),
-            k2: plane(|l| l.k2),
-            e1x: plane(|l| l.e1[0]),
-            e1y: plane(|l| l.e1[1]),
-            e2x: plane(|l| l.e2[0]),
-            e2y: plane(|l| l.e2[1]),
-            radial: plane(|l| l.radial),
-        }
+                put(&mut row, x, f(p.data[i], q.data[i], dn_dx, dn_dy));
+            }
+        });
     }
 
     /// Curvature at level `level` of a scale space.
