@@ -129,13 +129,20 @@ mod tests {
         assert!(!advise(v.as_mut_ptr(), v.len()));
     }
 
-    /// On Linux with THP available, a large block is advised; elsewhere nothing is.
+    /// Where the kernel says it has transparent huge pages, a large block is advised
+    /// (elsewhere the advice may or may not be taken, and nothing depends on it).
     #[test]
     fn large_blocks_are_advised_where_the_kernel_has_huge_pages() {
         let thp = std::fs::read_to_string("/sys/kernel/mm/transparent_hugepage/enabled")
             .map(|s| !s.contains("[never]"))
             .unwrap_or(false);
         let mut v = vec![0u8; 16 << 20];
-        assert_eq!(advise(v.as_mut_ptr(), v.len()), cfg!(target_os = "linux") && thp);
+        let advised = advise(v.as_mut_ptr(), v.len());
+        if cfg!(target_os = "linux") && thp {
+            assert!(advised, "madvise(MADV_HUGEPAGE) refused on a 16 MiB block");
+        }
+        if !cfg!(target_os = "linux") {
+            assert!(!advised);
+        }
     }
 }
