@@ -10,7 +10,7 @@ use super::canvas::{paint_masked, Canvas};
 use super::toon::{toon_normals, toon_tone};
 use super::Ctx;
 use crate::rgbn::bilateral::{bilateral_albedo, BilateralParams, Method};
-use crate::rgbn::lab::{lab_from_linear_rgb, lab_from_linear_rgb_into, linear_rgb_from_lab};
+use crate::rgbn::lab::{lab_from_linear_rgb, lab_from_linear_rgb_each, linear_rgb_from_lab};
 use crate::rgbn::synthetic::hash_noise;
 
 crate::style_params! {
@@ -183,9 +183,8 @@ pub fn quantised_albedo(ctx: &Ctx<'_>, p: &QuantiseParams) -> (Vec<[f32; 3]>, Ve
         const CHUNK: usize = 1024;
         out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
             let i0 = c * CHUNK;
-            let rgb: Vec<[f32; 3]> = (i0..i0 + o.len()).map(rgb_at).collect();
-            let mut lab = vec![[0.0f32; 3]; rgb.len()];
-            lab_from_linear_rgb_into(&rgb, &mut lab);
+            let mut lab = vec![[0.0f32; 3]; o.len()];
+            lab_from_linear_rgb_each(&mut lab, |j| rgb_at(i0 + j));
             let k = nearest_many(&lab, &centres);
             for (j, px) in o.iter_mut().enumerate() {
                 if rgbn.mask[i0 + j] {

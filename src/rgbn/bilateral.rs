@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use super::domain_transform::{self, DomainDistances};
 use super::filter::{normal_of_gradient, Gradient, NZ_MIN};
-use super::lab::lab_from_linear_rgb_into;
+use super::lab::lab_from_linear_rgb_each;
 use super::plane::Plane;
 use super::Rgbn;
 
@@ -57,8 +57,7 @@ fn lab_of_pixels(n: usize, rgb_of: impl Fn(usize) -> [f32; 3] + Sync) -> Vec<[f3
     let mut lab = vec![[0.0f32; 3]; n];
     lab.par_chunks_mut(GUIDE_CHUNK_PX).enumerate().for_each(|(c, out)| {
         let i0 = c * GUIDE_CHUNK_PX;
-        let rgb: Vec<[f32; 3]> = (i0..i0 + out.len()).map(&rgb_of).collect();
-        lab_from_linear_rgb_into(&rgb, out);
+        lab_from_linear_rgb_each(out, |j| rgb_of(i0 + j));
     });
     lab
 }
@@ -108,19 +107,13 @@ impl Guide {
         data.par_chunks_mut(per_chunk).enumerate().for_each(|(c, chunk)| {
             let i0 = c * GUIDE_CHUNK_PX;
             let len = chunk.len() / dims.max(1);
-            // The chunk's L*a*b*, converted together (see `lab_from_linear_rgb_into`).
+            // The chunk's L*a*b*, converted together (see `lab_from_linear_rgb_each`).
             let mut lab = [[0.0f32; 3]; GUIDE_CHUNK_PX];
             let lab = &mut lab[..len];
             if use_c {
                 match &smoothed_lab {
                     Some(l) => lab.copy_from_slice(&l[i0..i0 + len]),
-                    None => {
-                        let mut rgb = [[0.0f32; 3]; GUIDE_CHUNK_PX];
-                        for (j, px) in rgb[..len].iter_mut().enumerate() {
-                            *px = scaled(i0 + j);
-                        }
-                        lab_from_linear_rgb_into(&rgb[..len], lab);
-                    }
+                    None => lab_from_linear_rgb_each(lab, |j| scaled(i0 + j)),
                 }
             }
             for (j, g) in chunk.chunks_mut(dims.max(1)).enumerate() {

@@ -16,26 +16,25 @@ pub fn lab_from_linear_rgb(rgb: [f32; 3]) -> [f32; 3] {
     [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
 }
 
-/// [`lab_from_linear_rgb`] of every pixel of `rgb` into `out` (the same length), with
-/// results identical to the last bit. Every filter's guide, the segmentation and the
-/// palette convert millions of pixels; one at a time the branches of `lab_f` and the
-/// divisions of the cube root run scalar, while here [`LAB_LANES`] pixels go through
-/// each step together in straight-line code that the compiler vectorises.
-pub fn lab_from_linear_rgb_into(rgb: &[[f32; 3]], out: &mut [[f32; 3]]) {
-    assert_eq!(rgb.len(), out.len(), "one L*a*b* value per pixel");
-    let mut src = rgb.chunks_exact(LAB_LANES);
-    let mut dst = out.chunks_exact_mut(LAB_LANES);
-    for (s, d) in (&mut src).zip(&mut dst) {
-        let s: &[[f32; 3]; LAB_LANES] = s.try_into().expect("a full chunk");
+/// `out[j] = lab_from_linear_rgb(rgb_of(j))` for every `j`, with results identical to
+/// the last bit. Every filter's guide, the segmentation and the palette convert millions
+/// of pixels; one at a time the branches of `lab_f` and the divisions of the cube root
+/// run scalar, while here [`LAB_LANES`] pixels go through each step together in
+/// straight-line code that the compiler vectorises. The colours are taken from `rgb_of`
+/// as they are needed, so callers need no buffer of them.
+pub fn lab_from_linear_rgb_each(out: &mut [[f32; 3]], rgb_of: impl Fn(usize) -> [f32; 3]) {
+    let done = out.len() / LAB_LANES * LAB_LANES;
+    let mut chunks = out.chunks_exact_mut(LAB_LANES);
+    for (c, d) in (&mut chunks).enumerate() {
         let d: &mut [[f32; 3]; LAB_LANES] = d.try_into().expect("a full chunk");
-        *d = lab_lanes(s);
+        *d = lab_lanes(&std::array::from_fn(|l| rgb_of(c * LAB_LANES + l)));
     }
-    for (s, d) in src.remainder().iter().zip(dst.into_remainder()) {
-        *d = lab_from_linear_rgb(*s);
+    for (j, d) in chunks.into_remainder().iter_mut().enumerate() {
+        *d = lab_from_linear_rgb(rgb_of(done + j));
     }
 }
 
-/// Pixels per step of [`lab_from_linear_rgb_into`]: two AVX vectors.
+/// Pixels per step of [`lab_from_linear_rgb_each`]: two AVX vectors.
 pub const LAB_LANES: usize = 16;
 
 /// [`lab_from_linear_rgb`] of `LAB_LANES` pixels, lane by lane in planar arrays: the
@@ -179,7 +178,7 @@ mod tests {
         rgb[17] = [0.0; 3];
         rgb[4098] = [DELTA * DELTA * DELTA; 3];
         let mut out = vec![[0.0f32; 3]; rgb.len()];
-        lab_from_linear_rgb_into(&rgb, &mut out);
+        lab_from_linear_rgb_each(&mut out, |i| rgb[i]);
         for (i, (&c, &got)) in rgb.iter().zip(&out).enumerate() {
             let want = lab_from_linear_rgb(c);
             assert_eq!(got.map(f32::to_bits), want.map(f32::to_bits), "pixel {i}: {c:?}");

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 
 use super::counting_sort::bucket_by;
 use super::filter::{gradient_of_normal, normal_of_gradient, NZ_MIN};
-use super::lab::lab_from_linear_rgb_into;
+use super::lab::lab_from_linear_rgb_each;
 use super::plane::gaussian_taps;
 use super::Rgbn;
 
@@ -237,12 +237,10 @@ fn edge_weights(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Vec<u32> {
     let (cw, nw) = (params.colour_weight, params.normal_weight);
     // Masked L*, a*, b*, p, q and the weight of one row, into `src` past its `r` zero
     // pixels of padding; the row's colours are converted to L*a*b* together.
-    let raw_row = |y: usize, rgb: &mut [[f32; 3]], lab: &mut [[f32; 3]], src: &mut [f32]| {
+    let raw_row = |y: usize, lab: &mut [[f32; 3]], src: &mut [f32]| {
         let row = y * w..(y + 1) * w;
-        for (o, a) in rgb.iter_mut().zip(&rgbn.albedo[row.clone()]) {
-            *o = a.map(|v| if v.is_finite() { v * inv } else { 0.0 });
-        }
-        lab_from_linear_rgb_into(rgb, lab);
+        let albedo = &rgbn.albedo[row.clone()];
+        lab_from_linear_rgb_each(lab, |x| albedo[x].map(|v| if v.is_finite() { v * inv } else { 0.0 }));
         for (x, i) in row.enumerate() {
             let f = if rgbn.mask[i] {
                 let [l, a, b] = lab[x];
@@ -275,7 +273,7 @@ fn edge_weights(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Vec<u32> {
             // edges of row y1 - 1 reach one row out.
             let (fa, fb) = (y0.saturating_sub(1), (y1 + 1).min(h));
             let mut src = vec![0.0f32; 6 * (w + 2 * r)];
-            let (mut rgb_row, mut lab_row) = (vec![[0.0f32; 3]; w], vec![[0.0f32; 3]; w]);
+            let mut lab_row = vec![[0.0f32; 3]; w];
             let mut horiz = vec![0.0f32; 6 * w * span];
             let mut acc = vec![0.0f32; 6 * w];
             let mut feat = vec![[0.0f32; 6]; 3 * w];
@@ -319,7 +317,7 @@ fn edge_weights(rgbn: &Rgbn, params: &SegmentParams, white: f32) -> Vec<u32> {
             for y in fa..fb {
                 // Horizontal pass of every row the vertical taps of row y reach.
                 while next <= (y + r).min(h - 1) {
-                    raw_row(next, &mut rgb_row, &mut lab_row, &mut src);
+                    raw_row(next, &mut lab_row, &mut src);
                     let dst = &mut horiz[(next % span) * 6 * w..(next % span + 1) * 6 * w];
                     dst.fill(0.0);
                     for (t, &tap) in taps.iter().enumerate() {
