@@ -19,6 +19,7 @@
 //! run-time CPU check.
 
 use super::kernel::LUMA;
+use super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
@@ -251,47 +252,6 @@ impl NormalEq {
     }
 }
 
-/// Every lane's 3x3 solve of the packed symmetric normal equations, in f64 and lane-wise
-/// (the arithmetic and the singularity test of [`geom::solve3`]).
-#[inline(always)]
-fn solve_all(a: &[V; 6], b: &[V; 3]) -> [Option<Vec3>; L] {
-    type D = [f64; L];
-    let f = |v: &V| -> D { v.map(f64::from) };
-    let [xx, xy, xz, yy, yz, zz] = a.each_ref().map(f);
-    let [bx, by, bz] = b.each_ref().map(f);
-    let mut out = [None; L];
-    let mut c = [[0.0f64; L]; 6];
-    let mut det = [0.0f64; L];
-    for l in 0..L {
-        // Cofactors of the symmetric matrix.
-        c[0][l] = yy[l] * zz[l] - yz[l] * yz[l];
-        c[1][l] = xz[l] * yz[l] - xy[l] * zz[l];
-        c[2][l] = xy[l] * yz[l] - xz[l] * yy[l];
-        c[3][l] = xx[l] * zz[l] - xz[l] * xz[l];
-        c[4][l] = xz[l] * xy[l] - xx[l] * yz[l];
-        c[5][l] = xx[l] * yy[l] - xy[l] * xy[l];
-        det[l] = xx[l] * c[0][l] + xy[l] * c[1][l] + xz[l] * c[2][l];
-    }
-    for l in 0..L {
-        let scale_ref = xx[l].abs() + yy[l].abs() + zz[l].abs();
-        let d = det[l];
-        if !d.is_finite() || d.abs() <= 1e-12 * scale_ref.powi(3).max(1e-300) {
-            continue;
-        }
-        let id = 1.0 / d;
-        out[l] = Some([
-            (c[0][l] * bx[l] + c[1][l] * by[l] + c[2][l] * bz[l]) * id,
-            (c[1][l] * bx[l] + c[3][l] * by[l] + c[4][l] * bz[l]) * id,
-            (c[2][l] * bx[l] + c[4][l] * by[l] + c[5][l] * bz[l]) * id,
-        ]);
-    }
-    out
-}
-
-fn f32v(b: Vec3) -> [f32; 3] {
-    [b[0] as f32, b[1] as f32, b[2] as f32]
-}
-
 /// Per-lane finish sums: colour albedo numerators, Σ w·s², Σ w, Σ w·r², inliers.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Finish {
@@ -302,45 +262,37 @@ pub(super) struct Finish {
     pub inliers: V,
 }
 
-/// The result for lane `l` from its finish sums (as [`super::pixel`]'s `finish`).
-pub(super) fn result(f: &Finish, l: usize, n: [f32; 3], rho: f64, iterations: u8) -> PixelResult {
-    let inliers = f.inliers[l] as usize;
-    let den = f64::from(f.den[l]);
-    if inliers < 3 || den <= 1e-12 {
-        return PixelResult::masked();
-    }
-    let rho = rho.max(1e-9);
-    let rel_rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() / rho;
-    let coverage = (inliers as f64 / 6.0).min(1.0);
-    let confidence = ((1.0 - rel_rms / 0.2).clamp(0.0, 1.0) * coverage) as f32;
-    PixelResult {
-        normal: Some(n),
-        albedo: [0, 1, 2].map(|c| (f64::from(f.num[c][l]) / den).max(0.0) as f32),
-        confidence,
-        inliers: inliers.min(u16::MAX as usize) as u16,
-        iterations,
-    }
-}
-
-/// Unit normal and its length per lane (zero normal and `None` where it has none).
-fn unit(b: &[Option<Vec3>; L]) -> ([[f32; 3]; L], [f64; L], [bool; L]) {
-    let mut n = [[0.0f32; 3]; L];
-    let mut rho = [0.0f64; L];
-    let mut ok = [false; L];
+/// Every lane's result from its finish sums: the albedo per channel, the confidence and the
+/// inlier count, lane-wise (as [`super::pixel`]'s `finish`; masked where the lane has no normal), with one iteration count per lane.
+#[inline(always)]
+fn results(f: &Finish, u: &Unit, iterations: &[u8; L]) -> [PixelResult; L] {
+    let mut conf = Z;
+    let mut albedo = [Z; 3];
+    let mut good = [false; L];
     for l in 0..L {
-        if let Some(bv) = b[l] {
-            if let Some(u) = geom::normalize(bv) {
-                n[l] = f32v(u);
-                rho[l] = geom::norm(bv);
-                ok[l] = true;
-            }
+        let den = f64::from(f.den[l]);
+        good[l] = u.ok[l] && f.inliers[l] >= 3.0 && den > 1e-12;
+        let rho = u.rho[l].max(1e-9);
+        let rel_rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() / rho;
+        let coverage = (f64::from(f.inliers[l]) / 6.0).min(1.0);
+        conf[l] = ((1.0 - rel_rms / 0.2).clamp(0.0, 1.0) * coverage) as f32;
+        for c in 0..3 {
+            albedo[c][l] = (f64::from(f.num[c][l]) / den).max(0.0) as f32;
         }
     }
-    (n, rho, ok)
-}
-
-fn lanes3(v: &[[f32; 3]; L]) -> [V; 3] {
-    [0, 1, 2].map(|a| std::array::from_fn(|l| v[l][a]))
+    std::array::from_fn(|l| {
+        if good[l] {
+            PixelResult {
+                normal: Some(u.lane(l)),
+                albedo: [albedo[0][l], albedo[1][l], albedo[2][l]],
+                confidence: conf[l],
+                inliers: (f.inliers[l] as usize).min(u16::MAX as usize) as u16,
+                iterations: iterations[l],
+            }
+        } else {
+            PixelResult::masked()
+        }
+    })
 }
 
 /// Finish sums for weights `w` (or all ones when `None`) and clamped grey (`ls`).
@@ -428,17 +380,9 @@ fn ls_tile<const FMA: bool>(
         let r = t.range(blk);
         let g = &t.grey[r.clone()];
         let d = t.dirs(blk);
-        let any: V;
-        let mut bsol: [Option<Vec3>; L] = [None; L];
-        match job.pinv {
-            Some(_) => {
-                // Projected during the gather.
-                any = t.gmax[blk];
-                let pr = t.proj[blk];
-                for l in 0..L {
-                    bsol[l] = Some(pr.map(|v| f64::from(v[l])));
-                }
-            }
+        let (any, mut fit) = match job.pinv {
+            // Projected during the gather.
+            Some(_) => (t.gmax[blk], Fit::from_f32(&t.proj[blk])),
             None => {
                 let mut acc = NormalEq::new();
                 let mut an = ZF;
@@ -447,29 +391,21 @@ fn ls_tile<const FMA: bool>(
                     an = an.max(gv);
                     acc.add::<FMA>(F8(d[0][j]), F8(d[1][j]), F8(d[2][j]), gv, ONE);
                 }
-                any = an.0;
                 let (a, bv, _) = acc.out();
-                let sol = solve_all(&a, &bv);
-                bsol = sol;
+                (an.0, lane_fit::solve(&a, &bv))
             }
-        }
+        };
         for l in 0..L {
-            if any[l] <= 0.0 {
-                bsol[l] = None;
-            }
+            fit.ok[l] &= any[l] > 0.0;
         }
-        let (nn, rho, ok) = unit(&bsol);
-        let rhov: V = std::array::from_fn(|l| rho[l] as f32);
+        let u = fit.unit();
         let rgb = [&t.rgb[0][r.clone()], &t.rgb[1][r.clone()], &t.rgb[2][r.clone()]];
-        let f = finish_pass::<FMA>(d, g, rgb, None, true, lanes3(&nn), rhov);
+        let f = finish_pass::<FMA>(d, g, rgb, None, true, u.n, u.rho_f32());
+        let res = results(&f, &u, &[0; L]);
         for l in 0..lanes {
             let p = blk * L + l;
             if want[p] {
-                out[p] = if ok[l] {
-                    result(&f, l, nn[l], rho[l], 0)
-                } else {
-                    PixelResult::masked()
-                };
+                out[p] = res[l];
             }
         }
     }
@@ -621,34 +557,24 @@ fn robust_tile<const FMA: bool>(
         // Pass 1: the first fit over every usable sample: the projection from the gather
         // where nothing is clipped (the common case), else the normal equations.
         let all_usable = job.pinv.is_some() && (0..L).all(|l| !live[l] || t.nusable[blk][l] >= k as f32);
-        let projected = || -> [Option<Vec3>; L] {
-            let pr = t.proj[blk];
-            std::array::from_fn(|l| Some(pr.map(|v| f64::from(v[l]))))
-        };
+        let projected = || Fit::from_f32(&t.proj[blk]);
         let floor = {
             let (sol, cnt) = if all_usable {
                 (projected(), [k as f32; L])
             } else {
                 let d = t.dirs(blk);
                 let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.usable[r.clone()]);
-                (solve_all(&a, &bv), cnt)
+                (lane_fit::solve(&a, &bv), cnt)
             };
             let mut floor = [f32::INFINITY; L];
             for l in 0..L {
-                if !live[l] || cnt[l] < 3.0 {
-                    live[l] = false;
-                    continue;
+                let [x, y, z] = sol.b.map(|a| a[l]);
+                let rho0 = (x * x + y * y + z * z).sqrt();
+                let dark = !job.keep_dark && rho0 < DARK_ALBEDO;
+                live[l] = live[l] && cnt[l] >= 3.0 && sol.ok[l] && !dark;
+                if live[l] {
+                    floor[l] = (FLOOR_FRAC * rho0 as f32).max(1e-5);
                 }
-                let Some(b0) = sol[l] else {
-                    live[l] = false;
-                    continue;
-                };
-                let rho0 = geom::norm(b0);
-                if !job.keep_dark && rho0 < DARK_ALBEDO {
-                    live[l] = false;
-                    continue;
-                }
-                floor[l] = (FLOOR_FRAC * rho0 as f32).max(1e-5);
             }
             floor
         };
@@ -665,29 +591,24 @@ fn robust_tile<const FMA: bool>(
                 kept = kept.min(bw);
             }
         }
-        let (sol, cnt) = if all_usable && (0..L).all(|l| !live[l] || kept.0[l] >= 1.0) {
+        let (mut fit, cnt) = if all_usable && (0..L).all(|l| !live[l] || kept.0[l] >= 1.0) {
             (projected(), [k as f32; L])
         } else {
             let d = dirs_of(&t.dir, t.near, k, blk);
             let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.base[r.clone()]);
-            (solve_all(&a, &bv), cnt)
+            (lane_fit::solve(&a, &bv), cnt)
         };
         let d = t.dirs(blk);
         let g = &t.grey[r.clone()];
         let base = &t.base[r.clone()];
-        let mut bsol: [Option<Vec3>; L] = [None; L];
         for l in 0..L {
-            if live[l] && cnt[l] >= 3.0 {
-                bsol[l] = sol[l];
-            }
+            fit.ok[l] &= live[l] && cnt[l] >= 3.0;
         }
-        let (nn, rho, ok) = unit(&bsol);
-        let nv = lanes3(&nn);
-        let rhov: V = std::array::from_fn(|l| rho[l] as f32);
+        let u = fit.unit();
         // Pass 3, fused: residual statistics for the clean test and the finish sums.
         let rgb = [&t.rgb[0][r.clone()], &t.rgb[1][r.clone()], &t.rgb[2][r.clone()]];
-        let nv = nv.map(F8);
-        let rv = F8(rhov);
+        let nv = u.n.map(F8);
+        let rv = F8(u.rho_f32());
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut worst_v, mut gs) = (ZF, ZF, ZF, ZF, ZF);
         for j in 0..k {
@@ -717,24 +638,26 @@ fn robust_tile<const FMA: bool>(
         let gsum = gs.0;
         // Base weights are 0/1, so the inliers are their sum.
         f.inliers = f.wsum;
+        let mut clean = [false; L];
+        let mut mean = Z;
+        for l in 0..L {
+            let rhof = u.rho[l] as f32;
+            let wsum = f64::from(f.wsum[l]).max(1e-12);
+            let rms = (f64::from(f.res2[l]) / wsum).sqrt() as f32;
+            let sigma = rms.max(SCALE_FLOOR * rhof);
+            clean[l] = rms <= CLEAN_RMS * rhof && worst[l] <= CLEAN_MAX_SIGMA * sigma;
+            mean[l] = (f64::from(gsum[l]) / wsum) as f32;
+        }
+        let res = results(&f, &u, &[0; L]);
         for l in 0..lanes {
             let p = blk * L + l;
             if !want[p] {
                 continue;
             }
-            if !ok[l] {
-                out[slot0 + p] = PixelResult::masked();
-                continue;
-            }
-            let rhof = rho[l] as f32;
-            let rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() as f32;
-            let sigma = rms.max(SCALE_FLOOR * rhof);
-            if rms <= CLEAN_RMS * rhof && worst[l] <= CLEAN_MAX_SIGMA * sigma {
-                out[slot0 + p] = result(&f, l, nn[l], rho[l], 0);
+            if !u.ok[l] || clean[l] {
+                out[slot0 + p] = res[l];
             } else {
-                let mean = (f64::from(gsum[l]) / f64::from(f.wsum[l]).max(1e-12)) as f32;
-                let b = bsol[l].unwrap_or([0.0; 3]);
-                pack.push(t, blk, l, slot0 + p, b, mean, cnt[l]);
+                pack.push(t, blk, l, slot0 + p, fit.lane(l), mean[l], cnt[l]);
             }
         }
     }
@@ -755,66 +678,78 @@ enum Lane {
 /// empties the queue. Each round is two passes over the lights: (A) the residual scale
 /// and, for lanes that are done, the finish sums; (B) the new weights and their normal
 /// equations.
+/// The IRLS lanes' per-pixel state.
+#[derive(Debug, Clone, Copy)]
+struct Lanes {
+    state: [Lane; L],
+    slot: [usize; L],
+    /// The current scaled normal.
+    b: [D; 3],
+    /// Mean grey of the base samples (the darker-half start's threshold).
+    mean: V,
+    redundant: [bool; L],
+    iterations: [u8; L],
+    /// The next queued pixel.
+    next_q: usize,
+}
+
+impl Lanes {
+    /// Load the next queued pixel into lane `l`, or idle it when the queue is empty.
+    fn refill(&mut self, p: &mut Packed, l: usize) {
+        if self.next_q >= p.len() {
+            self.state[l] = Lane::Idle;
+            return;
+        }
+        let q = self.next_q;
+        self.next_q += 1;
+        p.load(q, l);
+        let (s, bq, m, r) = p.q_meta[q];
+        self.slot[l] = s;
+        for a in 0..3 {
+            self.b[a][l] = bq[a];
+        }
+        self.mean[l] = m;
+        self.redundant[l] = r;
+        self.iterations[l] = 0;
+        self.state[l] = Lane::Start;
+    }
+}
+
+/// Tukey IRLS over every queued pixel (the darker-half start, the specular cone, the
+/// scale from the current inliers: see [`super::pixel`]), results into `out[slot]`;
+/// empties the queue. Each round is two passes over the lights: (A) the residual scale
+/// and, for lanes that are done, the finish sums; (B) the new weights and their normal
+/// equations.
 #[inline(always)]
 fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
-    let total = p.len();
-    if total == 0 {
+    if p.is_empty() {
         return;
     }
     let k = p.k;
-    let mut state = [Lane::Idle; L];
-    let mut slot = [0usize; L];
-    let mut b = [[0.0f64; 3]; L];
-    let mut mean = [0.0f32; L];
-    let mut redundant = [false; L];
-    let mut iterations = [0u8; L];
-    let mut next_q = 0usize;
-    let refill = |p: &mut Packed,
-                  l: usize,
-                  next_q: &mut usize,
-                  state: &mut [Lane; L],
-                  slot: &mut [usize; L],
-                  b: &mut [Vec3; L],
-                  mean: &mut [f32; L],
-                  redundant: &mut [bool; L],
-                  iterations: &mut [u8; L]| {
-        if *next_q < total {
-            let q = *next_q;
-            *next_q += 1;
-            p.load(q, l);
-            let (s, bq, m, r) = p.q_meta[q];
-            slot[l] = s;
-            b[l] = bq;
-            mean[l] = m;
-            redundant[l] = r;
-            iterations[l] = 0;
-            state[l] = Lane::Start;
-        } else {
-            state[l] = Lane::Idle;
-        }
+    let mut ln = Lanes {
+        state: [Lane::Idle; L],
+        slot: [0; L],
+        b: [DZ; 3],
+        mean: Z,
+        redundant: [false; L],
+        iterations: [0; L],
+        next_q: 0,
     };
     for l in 0..L {
-        refill(
-            p,
-            l,
-            &mut next_q,
-            &mut state,
-            &mut slot,
-            &mut b,
-            &mut mean,
-            &mut redundant,
-            &mut iterations,
-        );
+        ln.refill(p, l);
     }
     let half = F8::splat(0.5);
     let (cone, min_sh) = (F8::splat(SPECULAR_CONE_COS), F8::splat(MIN_SHADING));
-    while state.iter().any(|&s| s != Lane::Idle) {
+    while ln.state.iter().any(|&s| s != Lane::Idle) {
         // Pass A: scale sums for the iterating lanes, finish sums for the finished ones.
-        let bo: [Option<Vec3>; L] = std::array::from_fn(|l| (state[l] != Lane::Idle).then_some(b[l]));
-        let (nn, rho, ok) = unit(&bo);
-        let nvf = lanes3(&nn).map(F8);
-        let bbf = lanes3(&std::array::from_fn(|l| f32v(b[l]))).map(F8);
-        let red = F8(std::array::from_fn(|l| if redundant[l] { 1.0 } else { 0.0 }));
+        let fit = Fit {
+            b: ln.b,
+            ok: std::array::from_fn(|l| ln.state[l] != Lane::Idle),
+        };
+        let u = fit.unit();
+        let nvf = u.n.map(F8);
+        let bbf = fit.to_f32().map(F8);
+        let red = F8(std::array::from_fn(|l| if ln.redundant[l] { 1.0 } else { 0.0 }));
         let (mut s0, mut s2) = (ZF, ZF);
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
@@ -853,72 +788,60 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
             res2: res2.0,
             inliers: inl.0,
         };
+        // An iterating lane without a normal stops with what it has; finished lanes are
+        // written out and take the next queued pixel.
+        let mut finished = false;
+        for l in 0..L {
+            if ln.state[l] == Lane::Iter && !u.ok[l] {
+                ln.state[l] = Lane::Done;
+            }
+            finished |= ln.state[l] == Lane::Done;
+        }
+        if finished {
+            let iters: [u8; L] = ln.iterations.map(|i| i.max(1));
+            let res = results(&f, &u, &iters);
+            for l in 0..L {
+                if ln.state[l] == Lane::Done {
+                    out[ln.slot[l]] = res[l];
+                    ln.refill(p, l);
+                }
+            }
+        }
+        if !ln.state.iter().any(|&s| s == Lane::Iter || s == Lane::Start) {
+            continue;
+        }
+        // The Tukey constants of every lane (used by the iterating ones only).
         let (s0, s2) = (s0.0, s2.0);
-        let mut nv = [Z; 3];
         let mut mv = [Z; 3];
         let mut inv_c = Z;
         let mut inv_s = Z;
         let mut floor = Z;
         let mut tukey = Z;
+        let mut start = Z;
         for l in 0..L {
-            // An iterating lane without a normal stops with what it has.
-            if state[l] == Lane::Iter && !ok[l] {
-                state[l] = Lane::Done;
-            }
-            if state[l] == Lane::Done {
-                out[slot[l]] = if ok[l] {
-                    result(&f, l, nn[l], rho[l], iterations[l].max(1))
-                } else {
-                    PixelResult::masked()
-                };
-                refill(
-                    p,
-                    l,
-                    &mut next_q,
-                    &mut state,
-                    &mut slot,
-                    &mut b,
-                    &mut mean,
-                    &mut redundant,
-                    &mut iterations,
-                );
-                continue;
-            }
-            if state[l] != Lane::Iter {
-                continue;
-            }
-            let nf = nn[l];
-            let rhof = rho[l] as f32;
+            let nf = u.lane(l);
+            let rhof = u.rho[l] as f32;
             let sigma = ((f64::from(s2[l]) / f64::from(s0[l]).max(1e-12)).sqrt() as f32)
                 .max(SCALE_FLOOR * rhof)
                 .max(1e-6);
             // The mirror direction of the view (0, 0, 1) about n.
-            let m = [2.0 * nf[2] * nf[0], 2.0 * nf[2] * nf[1], 2.0 * nf[2] * nf[2] - 1.0];
-            for a in 0..3 {
-                nv[a][l] = nf[a];
-                mv[a][l] = m[a];
-            }
-            let spec_cut = if redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
+            mv[0][l] = 2.0 * nf[2] * nf[0];
+            mv[1][l] = 2.0 * nf[2] * nf[1];
+            mv[2][l] = 2.0 * nf[2] * nf[2] - 1.0;
+            let spec_cut = if ln.redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
             inv_c[l] = 1.0 / (TUKEY_C * sigma);
             inv_s[l] = 1.0 / (spec_cut * sigma);
             floor[l] = FLOOR_FRAC * rhof;
-            tukey[l] = 1.0;
-        }
-        if !state.iter().any(|&s| s == Lane::Iter || s == Lane::Start) {
-            continue;
-        }
-        let mut start = Z;
-        for l in 0..L {
-            if state[l] == Lane::Start {
-                start[l] = 1.0;
-            }
+            tukey[l] = if ln.state[l] == Lane::Iter { 1.0 } else { 0.0 };
+            start[l] = if ln.state[l] == Lane::Start { 1.0 } else { 0.0 };
         }
         // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
         // unchanged otherwise) and their normal equations.
-        let (nv, mv) = (nv.map(F8), mv.map(F8));
+        let (nv, mv) = (nvf, mv.map(F8));
         let (inv_c, inv_s, floor, tukey, start) = (F8(inv_c), F8(inv_s), F8(floor), F8(tukey), F8(start));
-        let meanv = F8(mean);
-        let bbf = lanes3(&std::array::from_fn(|l| f32v(b[l]))).map(F8);
+        let meanv = F8(ln.mean);
+        // Refilled lanes start from their base fit.
+        let bbf = ln.b.map(|a| F8(a.map(|v| v as f32)));
         let mut acc = NormalEq::new();
         {
             let Packed {
@@ -950,42 +873,41 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
             }
         }
         let (a, bv, cnt) = acc.out();
-        let sol = solve_all(&a, &bv);
+        let sol = lane_fit::solve(&a, &bv);
+        let mut moved = DZ;
         for l in 0..L {
-            match state[l] {
+            let [dx, dy, dz] = [0, 1, 2].map(|a| sol.b[a][l] - ln.b[a][l]);
+            moved[l] = (dx * dx + dy * dy + dz * dz).sqrt() / u.rho[l].max(1e-9);
+        }
+        for l in 0..L {
+            let solved = cnt[l] >= 3.0 && sol.ok[l];
+            match ln.state[l] {
                 Lane::Start => {
-                    let mut dark = false;
-                    if redundant[l] && cnt[l] >= 3.0 {
-                        if let Some(bt) = sol[l] {
-                            b[l] = bt;
-                            dark = true;
+                    if ln.redundant[l] && solved {
+                        for a in 0..3 {
+                            ln.b[a][l] = sol.b[a][l];
                         }
-                    }
-                    if !dark {
+                    } else {
                         for j in 0..k {
                             p.next[j][l] = p.base[j][l];
                         }
                     }
-                    state[l] = Lane::Iter;
+                    ln.state[l] = Lane::Iter;
+                }
+                Lane::Iter if !solved => {
+                    // Stop with the previous weights.
+                    ln.state[l] = Lane::Done;
+                    for j in 0..k {
+                        p.next[j][l] = p.w[j][l];
+                    }
                 }
                 Lane::Iter => {
-                    let nb = if cnt[l] < 3.0 { None } else { sol[l] };
-                    match nb {
-                        None => {
-                            // Stop with the previous weights.
-                            state[l] = Lane::Done;
-                            for j in 0..k {
-                                p.next[j][l] = p.w[j][l];
-                            }
-                        }
-                        Some(nb) => {
-                            iterations[l] += 1;
-                            let moved = geom::norm(geom::sub(nb, b[l])) / rho[l].max(1e-9);
-                            b[l] = nb;
-                            if moved < CONVERGED || usize::from(iterations[l]) >= MAX_ITERS {
-                                state[l] = Lane::Done;
-                            }
-                        }
+                    ln.iterations[l] += 1;
+                    for a in 0..3 {
+                        ln.b[a][l] = sol.b[a][l];
+                    }
+                    if moved[l] < CONVERGED || usize::from(ln.iterations[l]) >= MAX_ITERS {
+                        ln.state[l] = Lane::Done;
                     }
                 }
                 Lane::Idle | Lane::Done => {}

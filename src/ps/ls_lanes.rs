@@ -378,7 +378,7 @@ pub fn solve<const FMA: bool>(
             den = den - cd;
             num = [num[0] - cr, num[1] - cg, num[2] - cb];
         }
-        // The finish of `block::result`, lane-wise: albedo, and confidence from the
+        // The finish of `block::results`: albedo, and confidence from the
         // relative rms residual (every light is an inlier of `ls`).
         let inv_den = F8(den.0.map(|d| if d > 1e-12 { 1.0 / d } else { 0.0 }));
         let albedo = num.map(|v| (v * inv_den).max(ZF));

@@ -14,6 +14,7 @@ pub mod edge_eval;
 pub mod edges;
 pub mod integrate;
 pub mod kernel;
+pub mod lane_fit;
 pub mod lanes;
 pub mod lights;
 pub mod ls_lanes;

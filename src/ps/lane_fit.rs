@@ -1,0 +1,167 @@
+//! The per-lane 3x3 solves and unit normals between the lane-wise passes, in f64 lanes.
+//!
+//! Each step is a fixed loop over the [`L`] lanes with no branch and no `Option`, so the
+//! compiler turns it into vector instructions. Written per lane with `Option`s, this
+//! work between the passes cost about as much as the passes over the lights themselves:
+//! eight scalar square roots and divisions per block and per round, and a branch per
+//! lane. The arithmetic is that of [`crate::geom::solve3`] and
+//! [`crate::geom::normalize`], lane by lane.
+
+use super::lanes::{L, V, Z};
+
+/// Eight f64 lanes.
+pub type D = [f64; L];
+pub const DZ: D = [0.0; L];
+
+/// A scaled normal per lane, and whether the lane has one.
+#[derive(Debug, Clone, Copy)]
+pub struct Fit {
+    pub b: [D; 3],
+    pub ok: [bool; L],
+}
+
+impl Fit {
+    /// Every lane from f32 lanes (e.g. the projection of the gather), all valid.
+    #[inline(always)]
+    pub fn from_f32(v: &[V; 3]) -> Self {
+        Self {
+            b: v.map(|a| a.map(f64::from)),
+            ok: [true; L],
+        }
+    }
+
+    /// Lane `l` as a vector (zero where it has none).
+    #[inline(always)]
+    pub fn lane(&self, l: usize) -> [f64; 3] {
+        [self.b[0][l], self.b[1][l], self.b[2][l]]
+    }
+
+    /// The scaled normals as f32 lanes.
+    #[inline(always)]
+    pub fn to_f32(&self) -> [V; 3] {
+        self.b.map(|a| a.map(|v| v as f32))
+    }
+
+    /// Unit normal (f32) and albedo |b| per lane; lanes without a normal get zero.
+    #[inline(always)]
+    pub fn unit(&self) -> Unit {
+        let mut n = [Z; 3];
+        let mut rho = DZ;
+        let mut ok = [false; L];
+        for l in 0..L {
+            let (x, y, z) = (self.b[0][l], self.b[1][l], self.b[2][l]);
+            let r = (x * x + y * y + z * z).sqrt();
+            let good = self.ok[l] && r.is_finite() && r > 1e-12;
+            let s = if good { 1.0 / r } else { 0.0 };
+            n[0][l] = (x * s) as f32;
+            n[1][l] = (y * s) as f32;
+            n[2][l] = (z * s) as f32;
+            rho[l] = if good { r } else { 0.0 };
+            ok[l] = good;
+        }
+        Unit { n, rho, ok }
+    }
+}
+
+/// Unit normals and albedos of a [`Fit`].
+#[derive(Debug, Clone, Copy)]
+pub struct Unit {
+    pub n: [V; 3],
+    pub rho: D,
+    pub ok: [bool; L],
+}
+
+impl Unit {
+    /// Lane `l`'s unit normal.
+    #[inline(always)]
+    pub fn lane(&self, l: usize) -> [f32; 3] {
+        [self.n[0][l], self.n[1][l], self.n[2][l]]
+    }
+
+    /// The albedos as f32 lanes.
+    #[inline(always)]
+    pub fn rho_f32(&self) -> V {
+        self.rho.map(|v| v as f32)
+    }
+}
+
+/// Every lane's solve of the packed symmetric normal equations `a` (xx, xy, xz, yy, yz,
+/// zz) against `b`, with [`crate::geom::solve3`]'s singularity test.
+#[inline(always)]
+pub fn solve(a: &[V; 6], b: &[V; 3]) -> Fit {
+    let f = |v: &V| -> D { v.map(f64::from) };
+    let [xx, xy, xz, yy, yz, zz] = a.each_ref().map(f);
+    let [bx, by, bz] = b.each_ref().map(f);
+    let mut out = Fit {
+        b: [DZ; 3],
+        ok: [false; L],
+    };
+    for l in 0..L {
+        // Cofactors of the symmetric matrix.
+        let c0 = yy[l] * zz[l] - yz[l] * yz[l];
+        let c1 = xz[l] * yz[l] - xy[l] * zz[l];
+        let c2 = xy[l] * yz[l] - xz[l] * yy[l];
+        let c3 = xx[l] * zz[l] - xz[l] * xz[l];
+        let c4 = xz[l] * xy[l] - xx[l] * yz[l];
+        let c5 = xx[l] * yy[l] - xy[l] * xy[l];
+        let det = xx[l] * c0 + xy[l] * c1 + xz[l] * c2;
+        let s = xx[l].abs() + yy[l].abs() + zz[l].abs();
+        let good = det.is_finite() && det.abs() > 1e-12 * (s * s * s).max(1e-300);
+        let id = if good { 1.0 / det } else { 0.0 };
+        out.b[0][l] = (c0 * bx[l] + c1 * by[l] + c2 * bz[l]) * id;
+        out.b[1][l] = (c1 * bx[l] + c3 * by[l] + c4 * bz[l]) * id;
+        out.b[2][l] = (c2 * bx[l] + c4 * by[l] + c5 * bz[l]) * id;
+        out.ok[l] = good;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom;
+
+    /// The lane-wise solve and unit normal agree with `geom::solve3` / `normalize`,
+    /// singular lanes included.
+    #[test]
+    fn lanes_match_geom() {
+        let mats: [[[f64; 3]; 3]; L] = std::array::from_fn(|l| {
+            let t = l as f64;
+            if l == 3 {
+                [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [3.0, 6.0, 9.0]]
+            } else if l == 5 {
+                [[0.0; 3]; 3]
+            } else {
+                [
+                    [4.0 + t, 1.0, 0.5 - 0.1 * t],
+                    [1.0, 3.0 + 0.5 * t, 0.2],
+                    [0.5 - 0.1 * t, 0.2, 2.0 + t],
+                ]
+            }
+        });
+        let rhs: [[f64; 3]; L] = std::array::from_fn(|l| [1.0 + l as f64, -2.0, 0.5]);
+        let a: [V; 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
+            .map(|(i, j)| std::array::from_fn(|l| mats[l][i][j] as f32));
+        let b: [V; 3] = [0, 1, 2].map(|i| std::array::from_fn(|l| rhs[l][i] as f32));
+        let fit = solve(&a, &b);
+        let unit = fit.unit();
+        for l in 0..L {
+            let m = mats[l].map(|r| r.map(|v| f64::from(v as f32)));
+            let want = geom::solve3(m, rhs[l].map(|v| f64::from(v as f32)));
+            assert_eq!(fit.ok[l], want.is_some(), "lane {l}");
+            let Some(w) = want else {
+                assert!(!unit.ok[l]);
+                continue;
+            };
+            for i in 0..3 {
+                assert!((fit.b[i][l] - w[i]).abs() <= 1e-9 * (1.0 + w[i].abs()), "lane {l}");
+            }
+            let n = geom::normalize(w).unwrap();
+            assert!(unit.ok[l]);
+            assert!((unit.rho[l] - geom::norm(w)).abs() < 1e-9);
+            for i in 0..3 {
+                assert!((f64::from(unit.n[i][l]) - n[i]).abs() < 1e-6);
+            }
+        }
+    }
+}
