@@ -18,11 +18,15 @@
 //! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a
 //! run-time CPU check.
 
+use super::gather_lanes::GatherLights;
+#[cfg(target_arch = "x86_64")]
+use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
 use super::kernel::LUMA;
 use super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
+use super::normal_eq::{normal_eq_any, outer_products, NormalEq};
 use super::pixel::{
     PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING,
     SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
@@ -48,6 +52,8 @@ pub struct LaneTile {
     /// Light directions: `k` entries (broadcast, distant lights) or one plane per block.
     dir: [Vec<V>; 3],
     near: bool,
+    /// Shared lights' products for [`normal_eq_shared`] (empty for near lights).
+    outer: Vec<[f32; 9]>,
     /// Per block, from the gather (distant lights only): the pseudo-inverse projection
     /// of the grey samples, their maximum and the count of usable samples.
     proj: [[V; 3]; BLOCKS],
@@ -75,6 +81,7 @@ impl LaneTile {
             base: plane,
             dir,
             near,
+            outer: if near { Vec::new() } else { outer_products(rows) },
             proj: [[Z; 3]; BLOCKS],
             gmax: [Z; BLOCKS],
             nusable: [Z; BLOCKS],
@@ -134,10 +141,12 @@ fn dirs_of(dir: &[Vec<V>; 3], near: bool, k: usize, b: usize) -> [&[V]; 3] {
 /// With `pinv` (distant lights), the all-lights least-squares projection of the grey
 /// (clamped at 1 when `clamp`) is accumulated on the way, so it costs no extra pass.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn gather<const FMA: bool>(
     t: &mut LaneTile,
     stack: &Stack,
     rows: &LightRows,
+    gl: &GatherLights<'_>,
     i0: usize,
     n: usize,
     clip: u16,
@@ -155,8 +164,36 @@ fn gather<const FMA: bool>(
     // Block-outer, so that the projection sums stay in registers (with the lights outer
     // they lived in memory, and LLVM made the running maximum a masked store, which is
     // microcoded on AMD cores: it cost a tenth of the whole solve).
+    #[cfg(target_arch = "x86_64")]
+    let avx512 = FMA && super::lanes::avx512_available();
     for b in 0..nb {
         let lanes = (n - b * L).min(L);
+        #[cfg(target_arch = "x86_64")]
+        if FMA && !clamp && gl.rgb && lanes == L {
+            let r = b * k..(b + 1) * k;
+            let [r0, r1, r2] = &mut t.rgb;
+            let planes = BlockPlanes {
+                grey: &mut t.grey[r.clone()],
+                rgb: [&mut r0[r.clone()], &mut r1[r.clone()], &mut r2[r.clone()]],
+                usable: &mut t.usable[r],
+            };
+            let (at, ahead, clip) = ((i0 + b * L) * 3, TILE_PX * 3, f32::from(clip));
+            // SAFETY: `FMA` kernels are compiled only inside `run_avx2` / `run_avx512`,
+            // which run after a run-time AVX2 + FMA check; `gather_block_avx512` only
+            // where the CPU has AVX-512F and VL as well (checked above).
+            #[allow(unsafe_code)]
+            let sums = unsafe {
+                if avx512 {
+                    gather_block_avx512(gl, at, ahead, clip, planes)
+                } else {
+                    gather_block_avx2(gl, at, ahead, clip, planes)
+                }
+            };
+            proj[b] = sums.proj;
+            gmax[b] = sums.gmax;
+            nus[b] = sums.nusable;
+            continue;
+        }
         let mut pb = [ZF; 3];
         let mut gm = ZF;
         let mut nu = ZF;
@@ -201,55 +238,6 @@ fn gather<const FMA: bool>(
     t.proj = proj;
     t.gmax = gmax;
     t.nusable = nus;
-}
-
-/// Σ w·l·lᵀ (upper triangle), Σ w·g·l and the count of w > 0, per lane.
-#[inline(always)]
-fn normal_eq<const FMA: bool>(d: [&[V]; 3], g: &[V], w: &[V]) -> ([V; 6], [V; 3], V) {
-    let k = g.len();
-    let (xs, ys, zs, w) = (&d[0][..k], &d[1][..k], &d[2][..k], &w[..k]);
-    let mut acc = NormalEq::new();
-    for j in 0..k {
-        acc.add::<FMA>(F8(xs[j]), F8(ys[j]), F8(zs[j]), F8(g[j]), F8(w[j]));
-    }
-    acc.out()
-}
-
-/// Lane-wise accumulators of the weighted normal equations.
-#[derive(Debug, Clone, Copy)]
-struct NormalEq {
-    a: [F8; 6],
-    b: [F8; 3],
-    cnt: F8,
-}
-
-impl NormalEq {
-    #[inline(always)]
-    fn new() -> Self {
-        Self {
-            a: [ZF; 6],
-            b: [ZF; 3],
-            cnt: ZF,
-        }
-    }
-    #[inline(always)]
-    fn add<const FMA: bool>(&mut self, x: F8, y: F8, z: F8, g: F8, w: F8) {
-        let (wx, wy, wz) = (w * x, w * y, w * z);
-        self.a[0] = wx.mad::<FMA>(x, self.a[0]);
-        self.a[1] = wx.mad::<FMA>(y, self.a[1]);
-        self.a[2] = wx.mad::<FMA>(z, self.a[2]);
-        self.a[3] = wy.mad::<FMA>(y, self.a[3]);
-        self.a[4] = wy.mad::<FMA>(z, self.a[4]);
-        self.a[5] = wz.mad::<FMA>(z, self.a[5]);
-        self.b[0] = wx.mad::<FMA>(g, self.b[0]);
-        self.b[1] = wy.mad::<FMA>(g, self.b[1]);
-        self.b[2] = wz.mad::<FMA>(g, self.b[2]);
-        self.cnt = self.cnt + w.gt_select(ZF, ONE, ZF);
-    }
-    #[inline(always)]
-    fn out(self) -> ([V; 6], [V; 3], V) {
-        (self.a.map(|v| v.0), self.b.map(|v| v.0), self.cnt.0)
-    }
 }
 
 /// Per-lane finish sums: colour albedo numerators, Σ w·s², Σ w, Σ w·r², inliers.
@@ -349,6 +337,8 @@ pub struct TileJob<'a> {
     pub rows: &'a LightRows,
     /// (LᵀL)⁻¹Lᵀ rows per light (distant lights only).
     pub pinv: Option<&'a [[f32; 3]]>,
+    /// Each light's samples and constants for the gather.
+    pub gather: &'a GatherLights<'a>,
     pub near: Option<&'a NearGeometry<'a>>,
     /// The one-pass least-squares constants (distant lights, `ls`).
     pub ls: Option<&'a LsLights>,
@@ -367,7 +357,7 @@ fn ls_tile<const FMA: bool>(
     want: &[bool],
     out: &mut [PixelResult],
 ) {
-    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip, job.pinv, true);
+    gather::<FMA>(t, job.stack, job.rows, job.gather, i0, n, job.clip, job.pinv, true);
     if let Some(geo) = job.near {
         t.apply_near(geo, job.stack.width, i0);
     }
@@ -431,6 +421,8 @@ pub struct Packed {
     rgb: [Vec<V>; 3],
     base: Vec<V>,
     dir: [Vec<V>; 3],
+    /// Shared lights' products for [`normal_eq_shared`] (empty for near lights).
+    outer: Vec<[f32; 9]>,
     w: Vec<V>,
     next: Vec<V>,
 }
@@ -457,6 +449,7 @@ impl Packed {
             rgb: [p.clone(), p.clone(), p.clone()],
             base: p.clone(),
             dir,
+            outer: if near { Vec::new() } else { outer_products(rows) },
             w: p.clone(),
             next: p,
         }
@@ -539,7 +532,7 @@ fn robust_tile<const FMA: bool>(
     pack: &mut Packed,
     out: &mut [PixelResult],
 ) {
-    gather::<FMA>(t, job.stack, job.rows, i0, n, job.clip, job.pinv, false);
+    gather::<FMA>(t, job.stack, job.rows, job.gather, i0, n, job.clip, job.pinv, false);
     if let Some(geo) = job.near {
         t.apply_near(geo, job.stack.width, i0);
     }
@@ -563,7 +556,7 @@ fn robust_tile<const FMA: bool>(
                 (projected(), [k as f32; L])
             } else {
                 let d = t.dirs(blk);
-                let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.usable[r.clone()]);
+                let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], &t.usable[r.clone()]);
                 (lane_fit::solve(&a, &bv), cnt)
             };
             let mut floor = [f32::INFINITY; L];
@@ -595,7 +588,7 @@ fn robust_tile<const FMA: bool>(
             (projected(), [k as f32; L])
         } else {
             let d = dirs_of(&t.dir, t.near, k, blk);
-            let (a, bv, cnt) = normal_eq::<FMA>(d, &t.grey[r.clone()], &t.base[r.clone()]);
+            let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], &t.base[r.clone()]);
             (lane_fit::solve(&a, &bv), cnt)
         };
         let d = t.dirs(blk);
@@ -842,7 +835,6 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
         let meanv = F8(ln.mean);
         // Refilled lanes start from their base fit.
         let bbf = ln.b.map(|a| F8(a.map(|v| v as f32)));
-        let mut acc = NormalEq::new();
         {
             let Packed {
                 grey,
@@ -852,6 +844,9 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
                 next,
                 ..
             } = &mut *p;
+            // The weights first, then their normal equations in a pass of their own: in
+            // one loop the ten sums and the seventeen constants outnumber the sixteen AVX2
+            // registers, and sums that live in memory make every light wait on the last.
             for j in 0..k {
                 let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
                 let shading = dot3::<FMA>(nv, x, y, z);
@@ -869,10 +864,9 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
                 let dark = gv.gt_select(meanv, ZF, bw);
                 let wv = tukey.gt_select(ZF, wt, start.gt_select(ZF, dark, F8(w[j])));
                 next[j] = wv.0;
-                acc.add::<FMA>(x, y, z, gv, wv);
             }
         }
-        let (a, bv, cnt) = acc.out();
+        let (a, bv, cnt) = normal_eq_any::<FMA>(&p.outer, [&p.dir[0], &p.dir[1], &p.dir[2]], &p.grey, &p.next);
         let sol = lane_fit::solve(&a, &bv);
         let mut moved = DZ;
         for l in 0..L {

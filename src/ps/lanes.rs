@@ -236,6 +236,16 @@ pub fn to_lanes(x: std::arch::x86_64::__m256) -> V {
     unsafe { std::mem::transmute::<std::arch::x86_64::__m256, V>(x) }
 }
 
+/// Lanes as an AVX vector.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+#[allow(unsafe_code)]
+pub fn from_lanes(v: V) -> std::arch::x86_64::__m256 {
+    // SAFETY: `[f32; 8]` and `__m256` have the same size, and every bit pattern is a
+    // valid `__m256`.
+    unsafe { std::mem::transmute::<V, std::arch::x86_64::__m256>(v) }
+}
+
 /// Ask for the cache line holding `s[at]` ahead of its use (`at` may be past the end:
 /// the hint is then wasted, never wrong). A solve reads every light's frame at once,
 /// dozens of streams that advance a few dozen bytes per block each: more than the

@@ -6,6 +6,7 @@
 use rayon::prelude::*;
 
 use super::block::{self, LaneTile, Op, Packed, TileJob, TILE_PX};
+use super::gather_lanes::GatherLights;
 use super::lights::{DirSoa, LightRows};
 use super::ls_lanes::LsLights;
 use super::pixel::{self, PixelResult, Scratch};
@@ -121,10 +122,12 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
         (Method::Ls, Some(p)) => Some(LsLights::new(pass.rows, p)),
         _ => None,
     };
+    let gather = GatherLights::new(stack, pass.rows, pinv.as_deref());
     let job = TileJob {
         stack,
         rows: pass.rows,
         pinv: pinv.as_deref(),
+        gather: &gather,
         near: pass.near.as_ref(),
         ls: ls.as_ref(),
         clip,

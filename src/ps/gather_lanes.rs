@@ -1,0 +1,132 @@
+//! The robust solver's gather of one full RGB block with explicit AVX2 vectors.
+//!
+//! The gather turns each light's eight interleaved u16 RGB samples into the tile's f32
+//! planes (RGB over the light's intensity, BT.601 grey, usable) and sums the
+//! least-squares projection on the way. Written on the lane type, each light cost about
+//! a hundred instructions: the light's constants looked up through the stack's frames,
+//! bounds checks, the zeroing of a padding buffer for partial blocks and the projection
+//! sums spilled to the stack. Here the per-light constants sit in one array, the frames'
+//! samples in another, and the five sums stay in registers.
+
+use super::kernel::LUMA;
+use super::lanes::{L, V};
+use super::lights::LightRows;
+use crate::stack::Stack;
+
+/// Per light, what the gather reads: the frame's samples and its constants.
+#[derive(Debug, Clone)]
+pub struct GatherLights<'a> {
+    pub data: Vec<&'a [u16]>,
+    /// `1/e_c` (3), `LUMA_c/e_c` (3) and the pseudo-inverse row (3; zero without one).
+    pub consts: Vec<[f32; 9]>,
+    /// Every frame has three channels (the case [`gather_block_avx2`] handles).
+    pub rgb: bool,
+}
+
+impl<'a> GatherLights<'a> {
+    pub fn new(stack: &'a Stack, rows: &LightRows, pinv: Option<&[[f32; 3]]>) -> Self {
+        let data = rows
+            .frame
+            .iter()
+            .map(|&f| stack.frames[f].image.data.as_slice())
+            .collect();
+        let rgb = rows.frame.iter().all(|&f| stack.frames[f].image.channels == 3);
+        let consts = rows
+            .inv_rgb
+            .iter()
+            .enumerate()
+            .map(|(j, inv)| {
+                let p = pinv.map_or([0.0; 3], |p| p[j]);
+                [
+                    inv[0],
+                    inv[1],
+                    inv[2],
+                    LUMA[0] * inv[0],
+                    LUMA[1] * inv[1],
+                    LUMA[2] * inv[2],
+                    p[0],
+                    p[1],
+                    p[2],
+                ]
+            })
+            .collect();
+        Self { data, consts, rgb }
+    }
+}
+
+/// One block's planes in a tile, `[light]` each.
+#[derive(Debug)]
+pub struct BlockPlanes<'t> {
+    pub grey: &'t mut [V],
+    pub rgb: [&'t mut [V]; 3],
+    pub usable: &'t mut [V],
+}
+
+/// What the gather sums over a block: the projection, the greatest grey and the count
+/// of usable samples, per lane.
+#[derive(Debug, Clone, Copy)]
+pub struct BlockSums {
+    pub proj: [V; 3],
+    pub gmax: V,
+    pub nusable: V,
+}
+
+/// One full RGB block of the gather, stamped out per instruction set. `at` is the
+/// block's first sample in every frame; `ahead` samples further on are fetched for a
+/// later tile. The arithmetic is the lane-type gather's, operation for operation.
+macro_rules! gather_block {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        #[inline(never)]
+        pub fn $name(gl: &GatherLights<'_>, at: usize, ahead: usize, clip: f32, out: BlockPlanes<'_>) -> BlockSums {
+            use super::lanes::{prefetch, rgb_avx2, to_lanes};
+            use std::arch::x86_64::*;
+            let z = _mm256_setzero_ps();
+            let one = _mm256_set1_ps(1.0);
+            let clipv = _mm256_set1_ps(clip);
+            let (mut p0, mut p1, mut p2, mut gm, mut nu) = (z, z, z, z, z);
+            let BlockPlanes {
+                grey,
+                rgb: [rr, gg, bb],
+                usable,
+            } = out;
+            let planes = grey.iter_mut().zip(rr.iter_mut()).zip(gg.iter_mut()).zip(bb.iter_mut()).zip(usable.iter_mut());
+            for ((s, c), ((((grey, r), g), b), usable)) in gl.data.iter().zip(&gl.consts).zip(planes) {
+                prefetch(s, at + ahead);
+                // No call may sit in this loop, not even a cold panic: a call clobbers
+                // every vector register. The caller has checked that the block is there.
+                let Some(block) = s.get(at..at + 3 * L).and_then(|b| <&[u16; 3 * L]>::try_from(b).ok()) else {
+                    continue;
+                };
+                let [xr, xg, xb] = rgb_avx2(block);
+                macro_rules! k {
+                    ($i:literal) => {
+                        _mm256_set1_ps(c[$i])
+                    };
+                }
+                *r = to_lanes(_mm256_mul_ps(xr, k!(0)));
+                *g = to_lanes(_mm256_mul_ps(xg, k!(1)));
+                *b = to_lanes(_mm256_mul_ps(xb, k!(2)));
+                let gv = _mm256_fmadd_ps(k!(5), xb, _mm256_fmadd_ps(k!(4), xg, _mm256_mul_ps(k!(3), xr)));
+                *grey = to_lanes(gv);
+                let top = _mm256_max_ps(_mm256_max_ps(xr, xg), xb);
+                let u = _mm256_and_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(top, clipv), one);
+                *usable = to_lanes(u);
+                p0 = _mm256_fmadd_ps(k!(6), gv, p0);
+                p1 = _mm256_fmadd_ps(k!(7), gv, p1);
+                p2 = _mm256_fmadd_ps(k!(8), gv, p2);
+                gm = _mm256_max_ps(gm, gv);
+                nu = _mm256_add_ps(nu, u);
+            }
+            BlockSums {
+                proj: [p0, p1, p2].map(to_lanes),
+                gmax: to_lanes(gm),
+                nusable: to_lanes(nu),
+            }
+        }
+    };
+}
+
+gather_block!(gather_block_avx2, "avx2,fma");
+gather_block!(gather_block_avx512, "avx2,fma,avx512f,avx512vl");

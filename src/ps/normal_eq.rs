@@ -1,0 +1,149 @@
+//! The weighted normal equations of a block of lanes: Σ w·l·lᵀ (upper triangle), Σ w·g·l
+//! and the count of w > 0, per lane. Every fit of the robust solver and the IRLS
+//! rounds are one of these, so they are a large part of its time.
+
+use super::lanes::{F8, ONE, V, ZF};
+use super::lights::LightRows;
+
+/// The packed sums: a (xx, xy, xz, yy, yz, zz), b, count.
+pub type Sums = ([V; 6], [V; 3], V);
+
+/// Σ w·l·lᵀ (upper triangle), Σ w·g·l and the count of w > 0, per lane.
+#[inline(always)]
+pub fn normal_eq<const FMA: bool>(d: [&[V]; 3], g: &[V], w: &[V]) -> Sums {
+    let k = g.len();
+    let (xs, ys, zs, w) = (&d[0][..k], &d[1][..k], &d[2][..k], &w[..k]);
+    let mut acc = NormalEq::new();
+    for j in 0..k {
+        acc.add::<FMA>(F8(xs[j]), F8(ys[j]), F8(zs[j]), F8(g[j]), F8(w[j]));
+    }
+    acc.out()
+}
+
+/// Per shared light: the upper triangle of l·lᵀ (xx, xy, xz, yy, yz, zz), then l.
+pub fn outer_products(rows: &LightRows) -> Vec<[f32; 9]> {
+    rows.dir
+        .iter()
+        .map(|d| {
+            let [x, y, z] = d.map(|v| v as f32);
+            [x * x, x * y, x * z, y * y, y * z, z * z, x, y, z]
+        })
+        .collect()
+}
+
+/// [`normal_eq`] for lights shared by every lane, from their precomputed products: two
+/// vectors per light (w and w·g) and the ten sums, which fit in AVX2's sixteen
+/// registers. Forming w·x, w·y and w·z per light instead needs eighteen, and sums that
+/// spill to memory make every light wait for the previous one's store.
+#[inline(always)]
+pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: &[V]) -> Sums {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2` and
+        // `block::run_avx512`, which run after a run-time AVX2 + FMA check.
+        #[allow(unsafe_code)]
+        return unsafe { shared_avx2(outer, g, w) };
+    }
+    let mut a = [ZF; 6];
+    let mut b = [ZF; 3];
+    let mut cnt = ZF;
+    for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
+        let w = F8(w);
+        let wg = w * F8(g);
+        for i in 0..6 {
+            a[i] = F8::splat(c[i]).mad::<FMA>(w, a[i]);
+        }
+        for i in 0..3 {
+            b[i] = F8::splat(c[6 + i]).mad::<FMA>(wg, b[i]);
+        }
+        cnt = cnt + w.gt_select(ZF, ONE, ZF);
+    }
+    (a.map(|v| v.0), b.map(|v| v.0), cnt.0)
+}
+
+/// [`normal_eq_shared`] where the lights are shared (`outer` not empty), else
+/// [`normal_eq`] on the per-lane directions `d`.
+#[inline(always)]
+pub fn normal_eq_any<const FMA: bool>(outer: &[[f32; 9]], d: [&[V]; 3], g: &[V], w: &[V]) -> Sums {
+    if outer.is_empty() {
+        normal_eq::<FMA>(d, g, w)
+    } else {
+        normal_eq_shared::<FMA>(outer, g, w)
+    }
+}
+
+/// Lane-wise accumulators of the weighted normal equations.
+#[derive(Debug, Clone, Copy)]
+pub struct NormalEq {
+    a: [F8; 6],
+    b: [F8; 3],
+    cnt: F8,
+}
+
+impl NormalEq {
+    #[inline(always)]
+    pub fn new() -> Self {
+        Self {
+            a: [ZF; 6],
+            b: [ZF; 3],
+            cnt: ZF,
+        }
+    }
+    #[inline(always)]
+    pub fn add<const FMA: bool>(&mut self, x: F8, y: F8, z: F8, g: F8, w: F8) {
+        let (wx, wy, wz) = (w * x, w * y, w * z);
+        self.a[0] = wx.mad::<FMA>(x, self.a[0]);
+        self.a[1] = wx.mad::<FMA>(y, self.a[1]);
+        self.a[2] = wx.mad::<FMA>(z, self.a[2]);
+        self.a[3] = wy.mad::<FMA>(y, self.a[3]);
+        self.a[4] = wy.mad::<FMA>(z, self.a[4]);
+        self.a[5] = wz.mad::<FMA>(z, self.a[5]);
+        self.b[0] = wx.mad::<FMA>(g, self.b[0]);
+        self.b[1] = wy.mad::<FMA>(g, self.b[1]);
+        self.b[2] = wz.mad::<FMA>(g, self.b[2]);
+        self.cnt = self.cnt + w.gt_select(ZF, ONE, ZF);
+    }
+    #[inline(always)]
+    pub fn out(self) -> Sums {
+        (self.a.map(|v| v.0), self.b.map(|v| v.0), self.cnt.0)
+    }
+}
+
+/// [`normal_eq_shared`] with explicit AVX2 vectors: the ten sums are named registers (on
+/// the lane type the compiler splits some into 128-bit halves and keeps them on the
+/// stack).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+fn shared_avx2(outer: &[[f32; 9]], g: &[V], w: &[V]) -> Sums {
+    use super::lanes::{from_lanes, to_lanes};
+    use std::arch::x86_64::*;
+    let z = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (z, z, z, z, z, z);
+    let (mut bx, mut by, mut bz, mut cnt) = (z, z, z, z);
+    for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
+        let w = from_lanes(w);
+        let wg = _mm256_mul_ps(w, from_lanes(g));
+        macro_rules! k {
+            ($i:literal) => {
+                _mm256_set1_ps(c[$i])
+            };
+        }
+        xx = _mm256_fmadd_ps(k!(0), w, xx);
+        xy = _mm256_fmadd_ps(k!(1), w, xy);
+        xz = _mm256_fmadd_ps(k!(2), w, xz);
+        yy = _mm256_fmadd_ps(k!(3), w, yy);
+        yz = _mm256_fmadd_ps(k!(4), w, yz);
+        zz = _mm256_fmadd_ps(k!(5), w, zz);
+        bx = _mm256_fmadd_ps(k!(6), wg, bx);
+        by = _mm256_fmadd_ps(k!(7), wg, by);
+        bz = _mm256_fmadd_ps(k!(8), wg, bz);
+        cnt = _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one));
+    }
+    (
+        [xx, xy, xz, yy, yz, zz].map(to_lanes),
+        [bx, by, bz].map(to_lanes),
+        to_lanes(cnt),
+    )
+}
