@@ -401,27 +401,39 @@ fn ls_tile<const FMA: bool>(
     }
 }
 
-/// The pixels of a row that need reweighting (copied out of their tiles), and the eight
-/// IRLS lanes they stream through: a lane that converges is finished and refilled with
-/// the next pixel at once, so no lane idles while its neighbours converge.
+/// A pixel of the current tile that waits for an IRLS lane: where it sits in the tile,
+/// its result slot, the scaled normal of its base fit, the mean grey of its base samples
+/// and whether it has [`MIN_REDUNDANT`] of them.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    blk: usize,
+    lane: usize,
+    slot: usize,
+    b: Vec3,
+    mean: f32,
+    redundant: bool,
+}
+
+/// The eight IRLS lanes that the pixels needing reweighting stream through: a lane that
+/// converges is finished and refilled with the next pixel at once, so no lane idles while
+/// its neighbours converge. Pixels are loaded straight from their tile, which is reweighted
+/// until every one of its pixels has a lane; the lanes carry over to the next tile, and the
+/// row's last pixels are finished by [`Op::Flush`]. (Queuing the row's pixels first cost a
+/// copy in and a copy out of every sample, an eighth of the solve.)
 #[derive(Debug, Clone)]
 pub struct Packed {
     k: usize,
     near: bool,
-    // The pending pixels, `k` values each.
-    q_grey: Vec<f32>,
-    q_base: Vec<f32>,
-    q_rgb: [Vec<f32>; 3],
-    q_dir: [Vec<f32>; 3],
-    /// Per pending pixel: result slot, scaled normal of the base fit, mean grey of the
-    /// base samples, redundant.
-    q_meta: Vec<(usize, Vec3, f32, bool)>,
-    // The lanes.
+    /// The current tile's pixels that need reweighting, and how many have had a lane.
+    pending: Vec<Pending>,
+    loaded: usize,
+    ln: Lanes,
+    // The lanes' samples.
     grey: Vec<V>,
     rgb: [Vec<V>; 3],
     base: Vec<V>,
     dir: [Vec<V>; 3],
-    /// Shared lights' products for [`normal_eq_shared`] (empty for near lights).
+    /// Shared lights' products for `normal_eq_shared` (empty for near lights).
     outer: Vec<[f32; 9]>,
     w: Vec<V>,
     next: Vec<V>,
@@ -440,11 +452,16 @@ impl Packed {
         Self {
             k,
             near,
-            q_grey: Vec::new(),
-            q_base: Vec::new(),
-            q_rgb: [Vec::new(), Vec::new(), Vec::new()],
-            q_dir: [Vec::new(), Vec::new(), Vec::new()],
-            q_meta: Vec::new(),
+            pending: Vec::new(),
+            loaded: 0,
+            ln: Lanes {
+                state: [Lane::Idle; L],
+                slot: [0; L],
+                b: [DZ; 3],
+                mean: Z,
+                redundant: [false; L],
+                iterations: [0; L],
+            },
             grey: p.clone(),
             rgb: [p.clone(), p.clone(), p.clone()],
             base: p.clone(),
@@ -455,67 +472,54 @@ impl Packed {
         }
     }
 
-    /// Pending pixels.
-    pub fn len(&self) -> usize {
-        self.q_meta.len()
+    /// Lane `l` of tile block `blk` needs reweighting.
+    fn push(&mut self, blk: usize, l: usize, slot: usize, b: Vec3, mean: f32, nbase: f32) {
+        self.pending.push(Pending {
+            blk,
+            lane: l,
+            slot,
+            b,
+            mean,
+            redundant: nbase as usize >= MIN_REDUNDANT,
+        });
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.q_meta.is_empty()
-    }
-
-    /// Queue lane `l` of tile block `blk`.
-    fn push(&mut self, t: &LaneTile, blk: usize, l: usize, slot: usize, b: Vec3, mean: f32, nbase: f32) {
+    /// Load the tile's next waiting pixel into lane `l`, or idle the lane when there is
+    /// none (or no tile).
+    fn refill(&mut self, t: Option<&LaneTile>, l: usize) {
+        let Some(t) = t.filter(|_| self.loaded < self.pending.len()) else {
+            self.ln.state[l] = Lane::Idle;
+            return;
+        };
+        let q = self.pending[self.loaded];
+        self.loaded += 1;
         let k = self.k;
-        let r = blk * k..(blk + 1) * k;
-        let copy = |dst: &mut Vec<f32>, src: &[V]| {
-            let at = dst.len();
-            dst.resize(at + k, 0.0);
-            for (d, s) in dst[at..].iter_mut().zip(src) {
-                *d = s[l];
+        let r = q.blk * k..(q.blk + 1) * k;
+        let put = |dst: &mut [V], src: &[V]| {
+            for (d, s) in dst.iter_mut().zip(src) {
+                d[l] = s[q.lane];
             }
         };
-        copy(&mut self.q_grey, &t.grey[r.clone()]);
-        copy(&mut self.q_base, &t.base[r.clone()]);
+        put(&mut self.grey, &t.grey[r.clone()]);
+        put(&mut self.base, &t.base[r.clone()]);
         for a in 0..3 {
-            copy(&mut self.q_rgb[a], &t.rgb[a][r.clone()]);
+            put(&mut self.rgb[a], &t.rgb[a][r.clone()]);
         }
         if self.near {
-            let d = t.dirs(blk);
+            let d = t.dirs(q.blk);
             for a in 0..3 {
-                copy(&mut self.q_dir[a], d[a]);
+                put(&mut self.dir[a], d[a]);
             }
         }
-        self.q_meta.push((slot, b, mean, nbase as usize >= MIN_REDUNDANT));
-    }
-
-    /// Load pending pixel `q` into lane `l`.
-    fn load(&mut self, q: usize, l: usize) {
-        let k = self.k;
-        let r = q * k..(q + 1) * k;
-        let put = |dst: &mut [V], src: &[f32]| {
-            for (d, &s) in dst.iter_mut().zip(src) {
-                d[l] = s;
-            }
-        };
-        put(&mut self.grey, &self.q_grey[r.clone()]);
-        put(&mut self.base, &self.q_base[r.clone()]);
+        let ln = &mut self.ln;
+        ln.slot[l] = q.slot;
         for a in 0..3 {
-            put(&mut self.rgb[a], &self.q_rgb[a][r.clone()]);
-            if self.near {
-                put(&mut self.dir[a], &self.q_dir[a][r.clone()]);
-            }
+            ln.b[a][l] = q.b[a];
         }
-    }
-
-    fn clear(&mut self) {
-        self.q_grey.clear();
-        self.q_base.clear();
-        for a in 0..3 {
-            self.q_rgb[a].clear();
-            self.q_dir[a].clear();
-        }
-        self.q_meta.clear();
+        ln.mean[l] = q.mean;
+        ln.redundant[l] = q.redundant;
+        ln.iterations[l] = 0;
+        ln.state[l] = Lane::Start;
     }
 }
 
@@ -650,10 +654,11 @@ fn robust_tile<const FMA: bool>(
             if !u.ok[l] || clean[l] {
                 out[slot0 + p] = res[l];
             } else {
-                pack.push(t, blk, l, slot0 + p, fit.lane(l), mean[l], cnt[l]);
+                pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], cnt[l]);
             }
         }
     }
+    irls_lanes::<FMA>(pack, Some(t), out);
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -666,11 +671,6 @@ enum Lane {
     Done,
 }
 
-/// Tukey IRLS over every queued pixel (the darker-half start, the specular cone, the
-/// scale from the current inliers: see [`super::pixel`]), results into `out[slot]`;
-/// empties the queue. Each round is two passes over the lights: (A) the residual scale
-/// and, for lanes that are done, the finish sums; (B) the new weights and their normal
-/// equations.
 /// The IRLS lanes' per-pixel state.
 #[derive(Debug, Clone, Copy)]
 struct Lanes {
@@ -682,67 +682,40 @@ struct Lanes {
     mean: V,
     redundant: [bool; L],
     iterations: [u8; L],
-    /// The next queued pixel.
-    next_q: usize,
 }
 
-impl Lanes {
-    /// Load the next queued pixel into lane `l`, or idle it when the queue is empty.
-    fn refill(&mut self, p: &mut Packed, l: usize) {
-        if self.next_q >= p.len() {
-            self.state[l] = Lane::Idle;
-            return;
-        }
-        let q = self.next_q;
-        self.next_q += 1;
-        p.load(q, l);
-        let (s, bq, m, r) = p.q_meta[q];
-        self.slot[l] = s;
-        for a in 0..3 {
-            self.b[a][l] = bq[a];
-        }
-        self.mean[l] = m;
-        self.redundant[l] = r;
-        self.iterations[l] = 0;
-        self.state[l] = Lane::Start;
-    }
-}
-
-/// Tukey IRLS over every queued pixel (the darker-half start, the specular cone, the
-/// scale from the current inliers: see [`super::pixel`]), results into `out[slot]`;
-/// empties the queue. Each round is two passes over the lights: (A) the residual scale
-/// and, for lanes that are done, the finish sums; (B) the new weights and their normal
-/// equations.
+/// Tukey IRLS (the darker-half start, the specular cone, the scale from the current
+/// inliers: see [`super::pixel`]), results into `out[slot]`. With a tile, rounds run
+/// until each of the tile's waiting pixels has had a lane; without one (the end of the
+/// row), until every lane is finished. Each round is two passes over the lights: (A)
+/// the residual scale and, for lanes that are done, the finish sums; (B) the new
+/// weights (then their normal equations).
 #[inline(always)]
-fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
-    if p.is_empty() {
-        return;
-    }
+fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut [PixelResult]) {
     let k = p.k;
-    let mut ln = Lanes {
-        state: [Lane::Idle; L],
-        slot: [0; L],
-        b: [DZ; 3],
-        mean: Z,
-        redundant: [false; L],
-        iterations: [0; L],
-        next_q: 0,
-    };
-    for l in 0..L {
-        ln.refill(p, l);
+    if t.is_some() {
+        for l in 0..L {
+            if p.ln.state[l] == Lane::Idle {
+                p.refill(t, l);
+            }
+        }
     }
+    let more = |p: &Packed| match t {
+        Some(_) => p.loaded < p.pending.len(),
+        None => p.ln.state.iter().any(|&s| s != Lane::Idle),
+    };
     let half = F8::splat(0.5);
     let (cone, min_sh) = (F8::splat(SPECULAR_CONE_COS), F8::splat(MIN_SHADING));
-    while ln.state.iter().any(|&s| s != Lane::Idle) {
+    while more(p) {
         // Pass A: scale sums for the iterating lanes, finish sums for the finished ones.
         let fit = Fit {
-            b: ln.b,
-            ok: std::array::from_fn(|l| ln.state[l] != Lane::Idle),
+            b: p.ln.b,
+            ok: std::array::from_fn(|l| p.ln.state[l] != Lane::Idle),
         };
         let u = fit.unit();
         let nvf = u.n.map(F8);
         let bbf = fit.to_f32().map(F8);
-        let red = F8(std::array::from_fn(|l| if ln.redundant[l] { 1.0 } else { 0.0 }));
+        let red = F8(std::array::from_fn(|l| if p.ln.redundant[l] { 1.0 } else { 0.0 }));
         let (mut s0, mut s2) = (ZF, ZF);
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
@@ -785,22 +758,22 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
         // written out and take the next queued pixel.
         let mut finished = false;
         for l in 0..L {
-            if ln.state[l] == Lane::Iter && !u.ok[l] {
-                ln.state[l] = Lane::Done;
+            if p.ln.state[l] == Lane::Iter && !u.ok[l] {
+                p.ln.state[l] = Lane::Done;
             }
-            finished |= ln.state[l] == Lane::Done;
+            finished |= p.ln.state[l] == Lane::Done;
         }
         if finished {
-            let iters: [u8; L] = ln.iterations.map(|i| i.max(1));
+            let iters: [u8; L] = p.ln.iterations.map(|i| i.max(1));
             let res = results(&f, &u, &iters);
             for l in 0..L {
-                if ln.state[l] == Lane::Done {
-                    out[ln.slot[l]] = res[l];
-                    ln.refill(p, l);
+                if p.ln.state[l] == Lane::Done {
+                    out[p.ln.slot[l]] = res[l];
+                    p.refill(t, l);
                 }
             }
         }
-        if !ln.state.iter().any(|&s| s == Lane::Iter || s == Lane::Start) {
+        if !p.ln.state.iter().any(|&s| s == Lane::Iter || s == Lane::Start) {
             continue;
         }
         // The Tukey constants of every lane (used by the iterating ones only).
@@ -821,20 +794,20 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
             mv[0][l] = 2.0 * nf[2] * nf[0];
             mv[1][l] = 2.0 * nf[2] * nf[1];
             mv[2][l] = 2.0 * nf[2] * nf[2] - 1.0;
-            let spec_cut = if ln.redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
+            let spec_cut = if p.ln.redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
             inv_c[l] = 1.0 / (TUKEY_C * sigma);
             inv_s[l] = 1.0 / (spec_cut * sigma);
             floor[l] = FLOOR_FRAC * rhof;
-            tukey[l] = if ln.state[l] == Lane::Iter { 1.0 } else { 0.0 };
-            start[l] = if ln.state[l] == Lane::Start { 1.0 } else { 0.0 };
+            tukey[l] = if p.ln.state[l] == Lane::Iter { 1.0 } else { 0.0 };
+            start[l] = if p.ln.state[l] == Lane::Start { 1.0 } else { 0.0 };
         }
         // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
         // unchanged otherwise) and their normal equations.
         let (nv, mv) = (nvf, mv.map(F8));
         let (inv_c, inv_s, floor, tukey, start) = (F8(inv_c), F8(inv_s), F8(floor), F8(tukey), F8(start));
-        let meanv = F8(ln.mean);
+        let meanv = F8(p.ln.mean);
         // Refilled lanes start from their base fit.
-        let bbf = ln.b.map(|a| F8(a.map(|v| v as f32)));
+        let bbf = p.ln.b.map(|a| F8(a.map(|v| v as f32)));
         {
             let Packed {
                 grey,
@@ -870,38 +843,38 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
         let sol = lane_fit::solve(&a, &bv);
         let mut moved = DZ;
         for l in 0..L {
-            let [dx, dy, dz] = [0, 1, 2].map(|a| sol.b[a][l] - ln.b[a][l]);
+            let [dx, dy, dz] = [0, 1, 2].map(|a| sol.b[a][l] - p.ln.b[a][l]);
             moved[l] = (dx * dx + dy * dy + dz * dz).sqrt() / u.rho[l].max(1e-9);
         }
         for l in 0..L {
             let solved = cnt[l] >= 3.0 && sol.ok[l];
-            match ln.state[l] {
+            match p.ln.state[l] {
                 Lane::Start => {
-                    if ln.redundant[l] && solved {
+                    if p.ln.redundant[l] && solved {
                         for a in 0..3 {
-                            ln.b[a][l] = sol.b[a][l];
+                            p.ln.b[a][l] = sol.b[a][l];
                         }
                     } else {
                         for j in 0..k {
                             p.next[j][l] = p.base[j][l];
                         }
                     }
-                    ln.state[l] = Lane::Iter;
+                    p.ln.state[l] = Lane::Iter;
                 }
                 Lane::Iter if !solved => {
                     // Stop with the previous weights.
-                    ln.state[l] = Lane::Done;
+                    p.ln.state[l] = Lane::Done;
                     for j in 0..k {
                         p.next[j][l] = p.w[j][l];
                     }
                 }
                 Lane::Iter => {
-                    ln.iterations[l] += 1;
+                    p.ln.iterations[l] += 1;
                     for a in 0..3 {
-                        ln.b[a][l] = sol.b[a][l];
+                        p.ln.b[a][l] = sol.b[a][l];
                     }
-                    if moved[l] < CONVERGED || usize::from(ln.iterations[l]) >= MAX_ITERS {
-                        ln.state[l] = Lane::Done;
+                    if moved[l] < CONVERGED || usize::from(p.ln.iterations[l]) >= MAX_ITERS {
+                        p.ln.state[l] = Lane::Done;
                     }
                 }
                 Lane::Idle | Lane::Done => {}
@@ -909,7 +882,8 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, out: &mut [PixelResult]) {
         }
         std::mem::swap(&mut p.w, &mut p.next);
     }
-    p.clear();
+    p.pending.clear();
+    p.loaded = 0;
 }
 
 /// What to run on a tile.
@@ -943,7 +917,7 @@ fn run_generic<const FMA: bool>(
             None => ls_tile::<FMA>(job, t, i0, n, want, &mut out[slot0..]),
         },
         Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, pack, out),
-        Op::Flush => irls_lanes::<FMA>(pack, out),
+        Op::Flush => irls_lanes::<FMA>(pack, None, out),
     }
 }
 
