@@ -76,6 +76,10 @@ pub struct BlockSums {
 /// later tile. The arithmetic is the lane-type gather's, operation for operation.
 macro_rules! gather_block {
     ($name:ident, $features:literal) => {
+        /// One full RGB block of the gather (see [`gather_block!`]).
+        ///
+        /// # Safety
+        /// The CPU must support the features it is compiled for.
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]

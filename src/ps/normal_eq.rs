@@ -74,7 +74,7 @@ pub fn normal_eq_any<const FMA: bool>(outer: &[[f32; 9]], d: [&[V]; 3], g: &[V],
 
 /// Lane-wise accumulators of the weighted normal equations.
 #[derive(Debug, Clone, Copy)]
-pub struct NormalEq {
+pub(super) struct NormalEq {
     a: [F8; 6],
     b: [F8; 3],
     cnt: F8,
