@@ -259,7 +259,7 @@ fn results(f: &Finish, u: &Unit, iterations: &[u8; L]) -> [PixelResult; L] {
     let mut good = [false; L];
     for l in 0..L {
         let den = f64::from(f.den[l]);
-        good[l] = u.ok[l] && f.inliers[l] >= 3.0 && den > 1e-12;
+        good[l] = u.ok[l] & (f.inliers[l] >= 3.0) & (den > 1e-12);
         let rho = u.rho[l].max(1e-9);
         let rel_rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() / rho;
         let coverage = (f64::from(f.inliers[l]) / 6.0).min(1.0);
@@ -568,7 +568,7 @@ fn robust_tile<const FMA: bool>(
                 let [x, y, z] = sol.b.map(|a| a[l]);
                 let rho0 = (x * x + y * y + z * z).sqrt();
                 let dark = !job.keep_dark && rho0 < DARK_ALBEDO;
-                live[l] = live[l] && cnt[l] >= 3.0 && sol.ok[l] && !dark;
+                live[l] = live[l] & (cnt[l] >= 3.0) & sol.ok[l] & !dark;
                 if live[l] {
                     floor[l] = (FLOOR_FRAC * rho0 as f32).max(1e-5);
                 }
@@ -642,7 +642,7 @@ fn robust_tile<const FMA: bool>(
             let wsum = f64::from(f.wsum[l]).max(1e-12);
             let rms = (f64::from(f.res2[l]) / wsum).sqrt() as f32;
             let sigma = rms.max(SCALE_FLOOR * rhof);
-            clean[l] = rms <= CLEAN_RMS * rhof && worst[l] <= CLEAN_MAX_SIGMA * sigma;
+            clean[l] = (rms <= CLEAN_RMS * rhof) & (worst[l] <= CLEAN_MAX_SIGMA * sigma);
             mean[l] = (f64::from(gsum[l]) / wsum) as f32;
         }
         let res = results(&f, &u, &[0; L]);

@@ -1,7 +1,7 @@
 //! The per-lane 3x3 solves and unit normals between the lane-wise passes, in f64 lanes.
 //!
-//! Each step is a fixed loop over the [`L`] lanes with no branch and no `Option`, so the
-//! compiler turns it into vector instructions. Written per lane with `Option`s, this
+//! Each step is a fixed loop over the [`L`] lanes with no branch and no `Option` (and `&`,
+//! not `&&`, between conditions), so the compiler turns it into vector instructions. Written per lane with `Option`s, this
 //! work between the passes cost about as much as the passes over the lights themselves:
 //! eight scalar square roots and divisions per block and per round, and a branch per
 //! lane. The arithmetic is that of [`crate::geom::solve3`] and
@@ -51,7 +51,7 @@ impl Fit {
         for l in 0..L {
             let (x, y, z) = (self.b[0][l], self.b[1][l], self.b[2][l]);
             let r = (x * x + y * y + z * z).sqrt();
-            let good = self.ok[l] && r.is_finite() && r > 1e-12;
+            let good = self.ok[l] & r.is_finite() & (r > 1e-12);
             let s = if good { 1.0 / r } else { 0.0 };
             n[0][l] = (x * s) as f32;
             n[1][l] = (y * s) as f32;
@@ -106,7 +106,7 @@ pub fn solve(a: &[V; 6], b: &[V; 3]) -> Fit {
         let c5 = xx[l] * yy[l] - xy[l] * xy[l];
         let det = xx[l] * c0 + xy[l] * c1 + xz[l] * c2;
         let s = xx[l].abs() + yy[l].abs() + zz[l].abs();
-        let good = det.is_finite() && det.abs() > 1e-12 * (s * s * s).max(1e-300);
+        let good = det.is_finite() & (det.abs() > 1e-12 * (s * s * s).max(1e-300));
         let id = if good { 1.0 / det } else { 0.0 };
         out.b[0][l] = (c0 * bx[l] + c1 * by[l] + c2 * bz[l]) * id;
         out.b[1][l] = (c1 * bx[l] + c3 * by[l] + c4 * bz[l]) * id;
