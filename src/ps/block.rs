@@ -1,8 +1,8 @@
 //! The lane-wise solvers: the same arithmetic as [`super::pixel`], run on [`L`] pixels at
 //! once with the pixels in the vector lanes and the lights as the outer loop. Every pass
 //! over the lights is then straight-line vector code (one accumulator register per sum,
-//! no horizontal sums, no per-light branches), and the 3x3 solves are done per lane in
-//! f64 between passes.
+//! no horizontal sums, no per-light branches), and the 3x3 solves are done lane-wise in
+//! f64 between passes ([`super::lane_fit`]).
 //!
 //! A tile of [`TILE_PX`] pixels is gathered once from the native-depth frames into f32
 //! planes `[light][lane]` per block of [`L`] pixels (grey, RGB, usable), in L1/L2.
@@ -11,8 +11,8 @@
 //! usable samples, the shadow floor, the fit over the unshadowed samples and, in one fused
 //! pass, the residual statistics of the "looks like noise" test together with the colour
 //! albedo sums — a clean pixel (about 70%) is finished there. Phase 2: the pixels that
-//! need reweighting are packed into blocks of their own (so that no lane is wasted on a
-//! pixel that is already done) and reweighted lane-wise until every lane has converged.
+//! need reweighting stream through eight IRLS lanes of their own ([`Packed`]), so that no
+//! lane is wasted on a pixel that is already done, each loaded straight from its tile.
 //!
 //! The kernels are `#[inline(always)]` and generic over `FMA`, so that [`dispatch`]
 //! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a

@@ -9,7 +9,7 @@
 //! samples in another, and the five sums stay in registers.
 
 use super::kernel::LUMA;
-use super::lanes::{L, V};
+use super::lanes::V;
 use super::lights::LightRows;
 use crate::stack::Stack;
 
@@ -84,7 +84,7 @@ macro_rules! gather_block {
         #[target_feature(enable = $features)]
         #[inline(never)]
         pub fn $name(gl: &GatherLights<'_>, at: usize, ahead: usize, clip: f32, out: BlockPlanes<'_>) -> BlockSums {
-            use super::lanes::{prefetch, rgb_avx2, to_lanes};
+            use super::lanes::{prefetch, rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
@@ -100,7 +100,7 @@ macro_rules! gather_block {
                 prefetch(s, at + ahead);
                 // No call may sit in this loop, not even a cold panic: a call clobbers
                 // every vector register. The caller has checked that the block is there.
-                let Some(block) = s.get(at..at + 3 * L).and_then(|b| <&[u16; 3 * L]>::try_from(b).ok()) else {
+                let Some(block) = rgb_block(s, at) else {
                     continue;
                 };
                 let [xr, xg, xb] = rgb_avx2(block);

@@ -115,6 +115,13 @@ pub fn mad<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     }
 }
 
+/// The 24 interleaved RGB samples of the block of eight pixels that starts at sample
+/// `at`, or `None` past the end (the explicit-vector kernels' one bounds check).
+#[inline(always)]
+pub fn rgb_block(s: &[u16], at: usize) -> Option<&[u16; 3 * L]> {
+    s.get(at..at + 3 * L).and_then(|b| b.try_into().ok())
+}
+
 /// Eight pixels of one frame as three lanes of f32 samples (R, G, B): `src` holds the
 /// pixels' interleaved samples (`channels` per pixel, 1 or 3), `lanes` of them real and
 /// the rest read as zero. `SIMD` (the AVX2 kernels) de-interleaves a full block of RGB

@@ -160,7 +160,7 @@ macro_rules! block_sums {
         #[target_feature(enable = $features)]
         #[inline(never)]
         fn $name(srcs: &[(&[u16], usize)], consts: &[[f32; 15]], p0: usize) -> Sums {
-            use super::lanes::{rgb_avx2, to_lanes};
+            use super::lanes::{rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
@@ -172,8 +172,7 @@ macro_rules! block_sums {
                 prefetch(s, (p0 + PREFETCH_PX) * 3);
                 // No call may sit in this loop, not even a cold panic: a call clobbers
                 // every vector register. The caller has checked that the block is there.
-                let Some(block) = s.get(p0 * 3..p0 * 3 + 3 * L).and_then(|b| <&[u16; 3 * L]>::try_from(b).ok())
-                else {
+                let Some(block) = rgb_block(s, p0 * 3) else {
                     continue;
                 };
                 let [xr, xg, xb] = rgb_avx2(block);
@@ -213,7 +212,7 @@ macro_rules! behind_lights {
         #[target_feature(enable = $features)]
         #[inline(never)]
         fn $name(srcs: &[(&[u16], usize)], ll: &LsLights, p0: usize, nv: [V; 3], live: i32) -> [V; 4] {
-            use super::lanes::{rgb_avx2, to_lanes};
+            use super::lanes::{rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             // SAFETY: each unaligned load reads the 32 bytes of one `[f32; 8]`.
@@ -230,11 +229,7 @@ macro_rules! behind_lights {
                 if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(behind, z)) & live == 0 {
                     continue;
                 }
-                let Some(block) = srcs
-                    .get(j)
-                    .and_then(|&(s, _)| s.get(p0 * 3..p0 * 3 + 3 * L))
-                    .and_then(|b| <&[u16; 3 * L]>::try_from(b).ok())
-                else {
+                let Some(block) = srcs.get(j).and_then(|&(s, _)| rgb_block(s, p0 * 3)) else {
                     continue;
                 };
                 let [xr, xg, xb] = rgb_avx2(block);
