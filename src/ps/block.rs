@@ -268,19 +268,21 @@ fn results(f: &Finish, u: &Unit, iterations: &[u8; L]) -> [PixelResult; L] {
             albedo[c][l] = (f64::from(f.num[c][l]) / den).max(0.0) as f32;
         }
     }
-    std::array::from_fn(|l| {
+    // A loop, not `array::from_fn`: in the large kernel functions the compiler may leave
+    // the closure out of line (that alone was 3.6% of robust).
+    let mut out = [PixelResult::masked(); L];
+    for l in 0..L {
         if good[l] {
-            PixelResult {
+            out[l] = PixelResult {
                 normal: Some(u.lane(l)),
                 albedo: [albedo[0][l], albedo[1][l], albedo[2][l]],
                 confidence: conf[l],
                 inliers: (f.inliers[l] as usize).min(u16::MAX as usize) as u16,
                 iterations: iterations[l],
-            }
-        } else {
-            PixelResult::masked()
+            };
         }
-    })
+    }
+    out
 }
 
 /// Finish sums for weights `w` (or all ones when `None`) and clamped grey (`ls`).

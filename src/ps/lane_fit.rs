@@ -24,10 +24,13 @@ impl Fit {
     /// Every lane from f32 lanes (e.g. the projection of the gather), all valid.
     #[inline(always)]
     pub fn from_f32(v: &[V; 3]) -> Self {
-        Self {
-            b: v.map(|a| a.map(f64::from)),
-            ok: [true; L],
+        let mut b = [DZ; 3];
+        for a in 0..3 {
+            for l in 0..L {
+                b[a][l] = f64::from(v[a][l]);
+            }
         }
+        Self { b, ok: [true; L] }
     }
 
     /// Lane `l` as a vector (zero where it has none).
@@ -39,7 +42,13 @@ impl Fit {
     /// The scaled normals as f32 lanes.
     #[inline(always)]
     pub fn to_f32(&self) -> [V; 3] {
-        self.b.map(|a| a.map(|v| v as f32))
+        let mut v = [Z; 3];
+        for a in 0..3 {
+            for l in 0..L {
+                v[a][l] = self.b[a][l] as f32;
+            }
+        }
+        v
     }
 
     /// Unit normal (f32) and albedo |b| per lane; lanes without a normal get zero.
@@ -81,7 +90,11 @@ impl Unit {
     /// The albedos as f32 lanes.
     #[inline(always)]
     pub fn rho_f32(&self) -> V {
-        self.rho.map(|v| v as f32)
+        let mut v = Z;
+        for l in 0..L {
+            v[l] = self.rho[l] as f32;
+        }
+        v
     }
 }
 
@@ -89,9 +102,15 @@ impl Unit {
 /// zz) against `b`, with [`crate::geom::solve3`]'s singularity test.
 #[inline(always)]
 pub fn solve(a: &[V; 6], b: &[V; 3]) -> Fit {
-    let f = |v: &V| -> D { v.map(f64::from) };
-    let [xx, xy, xz, yy, yz, zz] = a.each_ref().map(f);
-    let [bx, by, bz] = b.each_ref().map(f);
+    let f = |v: &V| -> D {
+        let mut d = DZ;
+        for l in 0..L {
+            d[l] = f64::from(v[l]);
+        }
+        d
+    };
+    let [xx, xy, xz, yy, yz, zz] = [f(&a[0]), f(&a[1]), f(&a[2]), f(&a[3]), f(&a[4]), f(&a[5])];
+    let [bx, by, bz] = [f(&b[0]), f(&b[1]), f(&b[2])];
     let mut out = Fit {
         b: [DZ; 3],
         ok: [false; L],

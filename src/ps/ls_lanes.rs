@@ -340,13 +340,21 @@ pub fn solve<const FMA: bool>(
             }
         }
         let ir = F8(inv_rho);
-        let nv = pb.map(|v| v * ir);
-        let mut num = acc.map(|a| dot3::<FMA>(nv, a[0], a[1], a[2]));
+        // Written out, not with array `map`s: in the large kernel functions the compiler
+        // may leave a closure out of line, compiled without FMA (a call to `fmaf` per
+        // multiply-add).
+        let nv = [pb[0] * ir, pb[1] * ir, pb[2] * ir];
+        let mut num = [
+            dot3::<FMA>(nv, acc[0][0], acc[0][1], acc[0][2]),
+            dot3::<FMA>(nv, acc[1][0], acc[1][1], acc[1][2]),
+            dot3::<FMA>(nv, acc[2][0], acc[2][1], acc[2][2]),
+        ];
         let mut den = quad::<FMA>(&ll.m, nv);
         let res2 = (g2 - quad::<FMA>(&ll.m, pb)).max(ZF);
         // Lanes whose normal may face away from some light: take those lights out of
         // the albedo sums.
-        let facing = dot3::<FMA>(ll.axis.map(F8::splat), nv[0], nv[1], nv[2]);
+        let ax = [F8::splat(ll.axis[0]), F8::splat(ll.axis[1]), F8::splat(ll.axis[2])];
+        let facing = dot3::<FMA>(ax, nv[0], nv[1], nv[2]);
         let live = (0..lanes)
             .filter(|&l| ok[l] && facing.0[l] < ll.min_cos)
             .fold(0i32, |m, l| m | 1 << l);
@@ -354,7 +362,7 @@ pub fn solve<const FMA: bool>(
             let mut fix = None;
             #[cfg(target_arch = "x86_64")]
             if FMA && lanes == L && rgb {
-                let nvv = nv.map(|v| v.0);
+                let nvv = [nv[0].0, nv[1].0, nv[2].0];
                 // SAFETY: as for the block sums above.
                 #[allow(unsafe_code)]
                 unsafe {
@@ -366,7 +374,7 @@ pub fn solve<const FMA: bool>(
                 }
             }
             let [cr, cg, cb, cd] = match fix {
-                Some(f) => f.map(F8),
+                Some([r, g, b, d]) => [F8(r), F8(g), F8(b), F8(d)],
                 None => behind_portable::<FMA>(&srcs, ll, p0, lanes, nv),
             };
             // The corrections are Σ b·x̃ and Σ b² over the lights behind (b = n·l < 0).
@@ -375,8 +383,17 @@ pub fn solve<const FMA: bool>(
         }
         // The finish of `block::results`: albedo, and confidence from the
         // relative rms residual (every light is an inlier of `ls`).
-        let inv_den = F8(den.0.map(|d| if d > 1e-12 { 1.0 / d } else { 0.0 }));
-        let albedo = num.map(|v| (v * inv_den).max(ZF));
+        let mut inv_den = Z;
+        for l in 0..L {
+            let d = den.0[l];
+            inv_den[l] = if d > 1e-12 { 1.0 / d } else { 0.0 };
+        }
+        let inv_den = F8(inv_den);
+        let albedo = [
+            (num[0] * inv_den).max(ZF),
+            (num[1] * inv_den).max(ZF),
+            (num[2] * inv_den).max(ZF),
+        ];
         let coverage = (k as f32 / 6.0).min(1.0);
         let inv_k = 1.0 / k as f32;
         let mut conf = Z;
