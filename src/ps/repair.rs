@@ -34,7 +34,17 @@ pub const COST_SCALE: f32 = 0.03;
 fn speckle(r: &Rgbn, i: usize, cos_speckle: f32) -> Option<Vec3> {
     let (w, h) = (r.width, r.height);
     let (col, row) = (i % w, i / w);
-    if !r.mask[i] || col == 0 || row == 0 || col + 1 >= w || row + 1 >= h {
+    if col == 0 || row == 0 || col + 1 >= w || row + 1 >= h {
+        return None;
+    }
+    speckle_inside(r, i, cos_speckle)
+}
+
+/// [`speckle`] for a pixel `i` that is not on the image border.
+#[inline(always)]
+fn speckle_inside(r: &Rgbn, i: usize, cos_speckle: f32) -> Option<Vec3> {
+    let w = r.width;
+    if !r.mask[i] {
         return None;
     }
     let mut acc = [0.0f32; 3];
@@ -101,10 +111,24 @@ fn repair_some(pass: &Pass<'_>, out: &mut Rgbn, candidates: Option<&[usize]>) ->
     let shared = pass.near.is_none().then(|| pass.rows.soa.view());
     let keep_dark = pass.mask.is_some();
     let cos_speckle = SPECKLE_DEG.to_radians().cos() as f32;
-    let test = |i: usize| speckle(out, i, cos_speckle).map(|m| (i, m));
     let flagged: Vec<(usize, Vec3)> = match candidates {
-        None => (0..out.pixels()).into_par_iter().filter_map(test).collect(),
-        Some(c) => c.par_iter().filter_map(|&i| test(i)).collect(),
+        // Row by row: per pixel, `speckle`'s division of the index into column and row
+        // cost more than the test itself.
+        None => {
+            let (w, h) = (out.width, out.height);
+            let out = &*out;
+            (1..h.saturating_sub(1))
+                .into_par_iter()
+                .flat_map_iter(|row| {
+                    (row * w + 1..(row + 1) * w - 1)
+                        .filter_map(move |i| speckle_inside(out, i, cos_speckle).map(|m| (i, m)))
+                })
+                .collect()
+        }
+        Some(c) => c
+            .par_iter()
+            .filter_map(|&i| speckle(out, i, cos_speckle).map(|m| (i, m)))
+            .collect(),
     };
     let k = pass.rows.len();
     let fixes: Vec<(usize, pixel::PixelResult)> = flagged
