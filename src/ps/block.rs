@@ -52,7 +52,8 @@ pub struct LaneTile {
     /// Light directions: `k` entries (broadcast, distant lights) or one plane per block.
     dir: [Vec<V>; 3],
     near: bool,
-    /// Shared lights' products for [`normal_eq_shared`] (empty for near lights).
+    /// Shared lights' products for [`super::normal_eq::normal_eq_shared`] (empty for near
+    /// lights).
     outer: Vec<[f32; 9]>,
     /// Per block, from the gather (distant lights only): the pseudo-inverse projection
     /// of the grey samples, their maximum and the count of usable samples.
@@ -251,7 +252,8 @@ pub(super) struct Finish {
 }
 
 /// Every lane's result from its finish sums: the albedo per channel, the confidence and the
-/// inlier count, lane-wise (as [`super::pixel`]'s `finish`; masked where the lane has no normal), with one iteration count per lane.
+/// inlier count, lane-wise (as [`super::pixel`]'s `finish`; masked where the lane has no
+/// normal), with one iteration count per lane.
 #[inline(always)]
 fn results(f: &Finish, u: &Unit, iterations: &[u8; L]) -> [PixelResult; L] {
     let mut conf = Z;

@@ -76,7 +76,7 @@ pub struct BlockSums {
 /// later tile. The arithmetic is the lane-type gather's, operation for operation.
 macro_rules! gather_block {
     ($name:ident, $features:literal) => {
-        /// One full RGB block of the gather (see [`gather_block!`]).
+        /// One full RGB block of the gather (see the macro `gather_block!` above).
         ///
         /// # Safety
         /// The CPU must support the features it is compiled for.
