@@ -31,6 +31,7 @@ use super::pixel::{
     PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING,
     SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
 };
+use super::row_out::RowOut;
 use super::tile::NearGeometry;
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
@@ -359,7 +360,8 @@ fn ls_tile<const FMA: bool>(
     i0: usize,
     n: usize,
     want: &[bool],
-    out: &mut [PixelResult],
+    slot0: usize,
+    out: &mut RowOut<'_>,
 ) {
     gather::<FMA>(t, job.stack, job.rows, job.gather, i0, n, job.clip, job.pinv, true);
     if let Some(geo) = job.near {
@@ -399,7 +401,7 @@ fn ls_tile<const FMA: bool>(
         for l in 0..lanes {
             let p = blk * L + l;
             if want[p] {
-                out[p] = res[l];
+                out.put(slot0 + p, &res[l]);
             }
         }
     }
@@ -538,7 +540,7 @@ fn robust_tile<const FMA: bool>(
     want: &[bool],
     slot0: usize,
     pack: &mut Packed,
-    out: &mut [PixelResult],
+    out: &mut RowOut<'_>,
 ) {
     gather::<FMA>(t, job.stack, job.rows, job.gather, i0, n, job.clip, job.pinv, false);
     if let Some(geo) = job.near {
@@ -656,7 +658,7 @@ fn robust_tile<const FMA: bool>(
                 continue;
             }
             if !u.ok[l] || clean[l] {
-                out[slot0 + p] = res[l];
+                out.put(slot0 + p, &res[l]);
             } else {
                 pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], cnt[l]);
             }
@@ -695,7 +697,7 @@ struct Lanes {
 /// the residual scale and, for lanes that are done, the finish sums; (B) the new
 /// weights (then their normal equations).
 #[inline(always)]
-fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut [PixelResult]) {
+fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut RowOut<'_>) {
     let k = p.k;
     if t.is_some() {
         for l in 0..L {
@@ -772,7 +774,7 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut [
             let res = results(&f, &u, &iters);
             for l in 0..L {
                 if p.ln.state[l] == Lane::Done {
-                    out[p.ln.slot[l]] = res[l];
+                    out.put(p.ln.slot[l], &res[l]);
                     p.refill(t, l);
                 }
             }
@@ -912,13 +914,13 @@ fn run_generic<const FMA: bool>(
     want: &[bool],
     slot0: usize,
     pack: &mut Packed,
-    out: &mut [PixelResult],
+    out: &mut RowOut<'_>,
 ) {
     match op {
-        Op::Ls => ls_tile::<FMA>(job, t, i0, n, want, &mut out[slot0..]),
+        Op::Ls => ls_tile::<FMA>(job, t, i0, n, want, slot0, out),
         Op::LsOnePass => match job.ls {
-            Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, i0, n, want, &mut out[slot0..]),
-            None => ls_tile::<FMA>(job, t, i0, n, want, &mut out[slot0..]),
+            Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, i0, n, want, slot0, out),
+            None => ls_tile::<FMA>(job, t, i0, n, want, slot0, out),
         },
         Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, pack, out),
         Op::Flush => irls_lanes::<FMA>(pack, None, out),
@@ -941,7 +943,7 @@ macro_rules! kernel_build {
             want: &[bool],
             slot0: usize,
             pack: &mut Packed,
-            out: &mut [PixelResult],
+            out: &mut RowOut<'_>,
         ) {
             run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
         }
@@ -999,7 +1001,7 @@ pub fn dispatch(
     want: &[bool],
     slot0: usize,
     pack: &mut Packed,
-    out: &mut [PixelResult],
+    out: &mut RowOut<'_>,
 ) {
     #[cfg(target_arch = "x86_64")]
     if !portable && avx2_available() && super::lanes::avx512_available() {

@@ -20,10 +20,11 @@ use super::kernel::LUMA;
 use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::pixel::PixelResult;
+use super::row_out::RowOut;
 use crate::stack::Stack;
 
 /// How far ahead of the block being solved each frame's samples are fetched, in pixels.
-const PREFETCH_PX: usize = 64;
+const PREFETCH_PX: usize = 192;
 
 /// Per-light constants of the one-pass solve, and the lights' cone.
 #[derive(Debug, Clone)]
@@ -273,7 +274,8 @@ fn behind_portable<const FMA: bool>(
     c
 }
 
-/// Solve pixels `i0 .. i0 + n` (one row segment) into `out[p]` where `want[p]`.
+/// Solve pixels `i0 .. i0 + n` (one row segment) into column `col0 + p` of `out` where
+/// `want[p]`.
 #[inline(always)]
 pub fn solve<const FMA: bool>(
     stack: &Stack,
@@ -282,7 +284,8 @@ pub fn solve<const FMA: bool>(
     i0: usize,
     n: usize,
     want: &[bool],
-    out: &mut [PixelResult],
+    col0: usize,
+    out: &mut RowOut<'_>,
 ) {
     let k = ll.len();
     let srcs: Vec<(&[u16], usize)> = rows
@@ -406,7 +409,7 @@ pub fn solve<const FMA: bool>(
             if !want[p0 + l] {
                 continue;
             }
-            out[p0 + l] = if ok[l] && den.0[l] > 1e-12 && k >= 3 {
+            let r = if ok[l] && den.0[l] > 1e-12 && k >= 3 {
                 PixelResult {
                     normal: Some([nv[0].0[l], nv[1].0[l], nv[2].0[l]]),
                     albedo: [albedo[0].0[l], albedo[1].0[l], albedo[2].0[l]],
@@ -417,6 +420,7 @@ pub fn solve<const FMA: bool>(
             } else {
                 PixelResult::masked()
             };
+            out.put(col0 + p0 + l, &r);
         }
     }
 }

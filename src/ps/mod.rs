@@ -24,6 +24,7 @@ pub mod normal_eq;
 pub mod pixel;
 pub mod preview;
 pub mod repair;
+pub mod row_out;
 pub mod solve;
 pub mod stream;
 pub mod synth;

@@ -1,7 +1,7 @@
 //! One solve pass over the image: rows in parallel (rayon), each row in tiles of
 //! [`TILE_PX`] pixels gathered from the native-depth frames and solved lane-wise
-//! ([`block`]); one row's results are kept in a per-thread buffer and written into the
-//! output image (no per-pixel allocation).
+//! ([`block`]), each pixel stored straight into the output image's row
+//! ([`super::row_out`]; no per-pixel allocation).
 
 use rayon::prelude::*;
 
@@ -10,6 +10,7 @@ use super::gather_lanes::GatherLights;
 use super::lights::{DirSoa, LightRows};
 use super::ls_lanes::LsLights;
 use super::pixel::{self, PixelResult, Scratch};
+use super::row_out::RowOut;
 use super::tile::{NearGeometry, Tile};
 use super::Method;
 use crate::geom::{self, Vec3};
@@ -17,28 +18,7 @@ use crate::rgbn::Rgbn;
 use crate::sim::Circle;
 use crate::stack::{Mask, Stack};
 
-/// Counts a pass reports.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct PassCounts {
-    pub solved: usize,
-    /// Pixels that needed reweighting (robust only).
-    pub reweighted: usize,
-    /// IRLS iterations summed over the reweighted pixels.
-    pub iterations: usize,
-    /// Speckles re-solved from their neighbours' normal (robust only).
-    pub repaired: usize,
-}
-
-impl PassCounts {
-    fn add(self, o: Self) -> Self {
-        Self {
-            solved: self.solved + o.solved,
-            reweighted: self.reweighted + o.reweighted,
-            iterations: self.iterations + o.iterations,
-            repaired: self.repaired + o.repaired,
-        }
-    }
-}
+pub use super::row_out::PassCounts;
 
 /// The rows of (LᵀL)⁻¹Lᵀ as three padded arrays, or `None` when the lights are degenerate.
 pub fn pseudo_inverse(dirs: &[Vec3]) -> Option<DirSoa> {
@@ -75,31 +55,6 @@ impl Pass<'_> {
         self.exclude
             .iter()
             .any(|c| (col as f64 + 0.5 - c.x).hypot(row as f64 + 0.5 - c.y) < c.r + 3.0)
-    }
-}
-
-/// One output row's slices, where every solver path stores its pixels the same way.
-struct RowOut<'a> {
-    normal: &'a mut [[f32; 3]],
-    albedo: &'a mut [[f32; 3]],
-    mask: &'a mut [bool],
-    conf: &'a mut [f32],
-    inl: &'a mut [u16],
-}
-
-impl RowOut<'_> {
-    fn put(&mut self, col: usize, r: &PixelResult, counts: &mut PassCounts) {
-        let Some(nv) = r.normal else { return };
-        self.normal[col] = nv;
-        self.albedo[col] = r.albedo;
-        self.mask[col] = true;
-        self.conf[col] = r.confidence;
-        self.inl[col] = r.inliers;
-        counts.solved += 1;
-        if r.iterations > 0 {
-            counts.reweighted += 1;
-            counts.iterations += usize::from(r.iterations);
-        }
     }
 }
 
@@ -150,18 +105,29 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                 (
                     LaneTile::new(pass.rows, pass.near.is_some()),
                     Packed::new(pass.rows, pass.near.is_some()),
-                    vec![PixelResult::masked(); w],
                     vec![false; w],
                 )
             },
-            |(tile, pack, res, want), (row, ((((normal, albedo), mask), conf), inl))| {
-                let mut counts = PassCounts::default();
-                for col in 0..w {
-                    want[col] = pass.mask.is_none_or(|m| m.data[row * w + col]) && !pass.excluded(col, row);
+            |(tile, pack, want), (row, ((((normal, albedo), mask), conf), inl))| {
+                match pass.mask {
+                    Some(m) => want.copy_from_slice(&m.data[row * w..(row + 1) * w]),
+                    None => want.fill(true),
                 }
-                res.fill(PixelResult::masked());
+                if !pass.exclude.is_empty() {
+                    for (col, v) in want.iter_mut().enumerate() {
+                        *v = *v && !pass.excluded(col, row);
+                    }
+                }
+                let mut out = RowOut {
+                    normal,
+                    albedo,
+                    mask,
+                    conf,
+                    inl,
+                    counts: PassCounts::default(),
+                };
                 if job.ls.is_some() {
-                    block::dispatch(Op::LsOnePass, portable, &job, tile, row * w, w, want, 0, pack, res);
+                    block::dispatch(Op::LsOnePass, portable, &job, tile, row * w, w, want, 0, pack, &mut out);
                 }
                 for c0 in (0..w).step_by(TILE_PX).filter(|_| job.ls.is_none()) {
                     let n = TILE_PX.min(w - c0);
@@ -169,25 +135,15 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                     if !wt.iter().any(|&v| v) {
                         continue;
                     }
-                    block::dispatch(op, portable, &job, tile, row * w + c0, n, wt, c0, pack, res);
+                    block::dispatch(op, portable, &job, tile, row * w + c0, n, wt, c0, pack, &mut out);
                 }
                 if op == Op::Robust {
-                    block::dispatch(Op::Flush, portable, &job, tile, 0, 0, &[], 0, pack, res);
+                    block::dispatch(Op::Flush, portable, &job, tile, 0, 0, &[], 0, pack, &mut out);
                 }
-                let mut row_out = RowOut {
-                    normal,
-                    albedo,
-                    mask,
-                    conf,
-                    inl,
-                };
-                for col in (0..w).filter(|&col| want[col]) {
-                    row_out.put(col, &res[col], &mut counts);
-                }
-                counts
+                out.counts
             },
         )
-        .reduce(PassCounts::default, PassCounts::add);
+        .reduce(PassCounts::default, std::ops::Add::add);
     if pass.method == Method::Robust {
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
         counts.repaired += super::repair::repair_twice(pass, out);
@@ -247,20 +203,22 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
                             Method::Ls => pixel::solve_ls(&px, pv, scratch),
                             Method::Robust => pixel::solve_robust(&px, pv, keep_dark, scratch),
                         };
-                        RowOut {
+                        let mut out = RowOut {
                             normal: &mut *normal,
                             albedo: &mut *albedo,
                             mask: &mut *mask,
                             conf: &mut *conf,
                             inl: &mut *inl,
-                        }
-                        .put(c0 + p, &r, &mut counts);
+                            counts,
+                        };
+                        out.put(c0 + p, &r);
+                        counts = out.counts;
                     }
                 }
                 counts
             },
         )
-        .reduce(PassCounts::default, PassCounts::add);
+        .reduce(PassCounts::default, std::ops::Add::add);
     if pass.method == Method::Robust {
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
         for _ in 0..2 {
