@@ -5,7 +5,11 @@
 //! f64 between passes ([`super::lane_fit`]).
 //!
 //! A tile of [`TILE_PX`] pixels is gathered once from the native-depth frames into f32
-//! planes `[light][lane]` per block of [`L`] pixels (grey, RGB, usable), in L1/L2.
+//! planes `[light][lane]` per block of [`L`] pixels (grey, RGB), in L1/L2. For `robust`
+//! a clipped sample's grey is stored as −1: every weight of the solver is 0 on such a
+//! sample, so "usable" and "unshadowed" are tests on the grey against a threshold
+//! (−0.5, the shadow floor) and need no planes of their own, neither in the tile nor in
+//! the IRLS lanes.
 //!
 //! `robust` runs in two phases. Phase 1 (every block of the tile): the first fit over the
 //! usable samples, the shadow floor, the fit over the unshadowed samples and, in one fused
@@ -26,7 +30,7 @@ use super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
-use super::normal_eq::{normal_eq_any, outer_products, NormalEq};
+use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Weights};
 use super::pixel::{
     PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING,
     SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
@@ -35,6 +39,9 @@ use super::row_out::RowOut;
 use super::tile::NearGeometry;
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
+
+/// The grey threshold of a usable sample: clipped samples are stored as −1.
+const USABLE: f32 = -0.5;
 
 /// Pixels per tile (a multiple of [`L`]).
 pub const TILE_PX: usize = 64;
@@ -45,11 +52,9 @@ const BLOCKS: usize = TILE_PX / L;
 pub struct LaneTile {
     k: usize,
     len: usize,
+    /// BT.601 grey of the RGB planes; −1 for a clipped sample (robust only).
     grey: Vec<V>,
     rgb: [Vec<V>; 3],
-    usable: Vec<V>,
-    /// Shadow-free base weights (robust phase 1 output).
-    base: Vec<V>,
     /// Light directions: `k` entries (broadcast, distant lights) or one plane per block.
     dir: [Vec<V>; 3],
     near: bool,
@@ -57,9 +62,11 @@ pub struct LaneTile {
     /// lights).
     outer: Vec<[f32; 9]>,
     /// Per block, from the gather (distant lights only): the pseudo-inverse projection
-    /// of the grey samples, their maximum and the count of usable samples.
+    /// of the grey samples, their maximum (ls) or the least stored grey (robust) and the
+    /// count of usable samples.
     proj: [[V; 3]; BLOCKS],
     gmax: [V; BLOCKS],
+    gmin: [V; BLOCKS],
     nusable: [V; BLOCKS],
 }
 
@@ -78,14 +85,13 @@ impl LaneTile {
             k,
             len: 0,
             grey: plane.clone(),
-            rgb: [plane.clone(), plane.clone(), plane.clone()],
-            usable: plane.clone(),
-            base: plane,
+            rgb: [plane.clone(), plane.clone(), plane],
             dir,
             near,
             outer: if near { Vec::new() } else { outer_products(rows) },
             proj: [[Z; 3]; BLOCKS],
             gmax: [Z; BLOCKS],
+            gmin: [Z; BLOCKS],
             nusable: [Z; BLOCKS],
         }
     }
@@ -126,7 +132,9 @@ impl LaneTile {
                     self.dir[a][o][l] = (d[a] * inv_r) as f32;
                     self.rgb[a][o][l] *= gain;
                 }
-                self.grey[o][l] *= gain;
+                // A clipped sample keeps its mark.
+                let g = self.grey[o][l];
+                self.grey[o][l] = if g < 0.0 { g } else { g * gain };
             }
         }
     }
@@ -138,8 +146,9 @@ fn dirs_of(dir: &[Vec<V>; 3], near: bool, k: usize, b: usize) -> [&[V]; 3] {
     [&dir[0][r.clone()], &dir[1][r.clone()], &dir[2][r]]
 }
 
-/// Gather pixels `i0 .. i0 + n` of one row (`n ≤ TILE_PX`): RGB times 1/intensity, grey
-/// (BT.601 of those), usable = no channel at `clip` or above. Lanes past `n` are zero.
+/// Gather pixels `i0 .. i0 + n` of one row (`n ≤ TILE_PX`): RGB times 1/intensity and
+/// grey (BT.601 of those), which without `clamp` (robust) is −1 where a channel is at
+/// `clip` or above. Lanes past `n` are zero.
 /// With `pinv` (distant lights), the all-lights least-squares projection of the grey
 /// (clamped at 1 when `clamp`) is accumulated on the way, so it costs no extra pass.
 #[inline(always)]
@@ -162,6 +171,7 @@ fn gather<const FMA: bool>(
     let clipf = F8::splat(f32::from(clip));
     let mut proj = [[Z; 3]; BLOCKS];
     let mut gmax = [Z; BLOCKS];
+    let mut gmin = [Z; BLOCKS];
     let mut nus = [Z; BLOCKS];
     // Block-outer, so that the projection sums stay in registers (with the lights outer
     // they lived in memory, and LLVM made the running maximum a masked store, which is
@@ -176,8 +186,7 @@ fn gather<const FMA: bool>(
             let [r0, r1, r2] = &mut t.rgb;
             let planes = BlockPlanes {
                 grey: &mut t.grey[r.clone()],
-                rgb: [&mut r0[r.clone()], &mut r1[r.clone()], &mut r2[r.clone()]],
-                usable: &mut t.usable[r],
+                rgb: [&mut r0[r.clone()], &mut r1[r.clone()], &mut r2[r]],
             };
             let (at, ahead, clip) = ((i0 + b * L) * 3, TILE_PX * 3, f32::from(clip));
             // SAFETY: `FMA` kernels are compiled only inside `run_avx2` / `run_avx512`,
@@ -192,12 +201,13 @@ fn gather<const FMA: bool>(
                 }
             };
             proj[b] = sums.proj;
-            gmax[b] = sums.gmax;
+            gmin[b] = sums.gmin;
             nus[b] = sums.nusable;
             continue;
         }
         let mut pb = [ZF; 3];
         let mut gm = ZF;
+        let mut gn = F8::splat(f32::INFINITY);
         let mut nu = ZF;
         for (j, &f) in rows.frame.iter().enumerate() {
             let img = &stack.frames[f].image;
@@ -214,13 +224,15 @@ fn gather<const FMA: bool>(
             t.rgb[1][o] = (x[1] * iv[1]).0;
             t.rgb[2][o] = (x[2] * iv[2]).0;
             let gr = dot3::<FMA>(lw, x[0], x[1], x[2]);
-            t.grey[o] = gr.0;
-            // ls uses every sample: no usable flags.
+            // ls uses every sample: no marks.
             let u = if clamp {
+                t.grey[o] = gr.0;
                 ONE
             } else {
                 let u = x[0].max(x[1]).max(x[2]).ge_select(clipf, ZF, ONE);
-                t.usable[o] = u.0;
+                let marked = u.gt_select(ZF, gr, F8::splat(-1.0));
+                t.grey[o] = marked.0;
+                gn = gn.min(marked);
                 u
             };
             if let Some(p) = pinv {
@@ -235,10 +247,12 @@ fn gather<const FMA: bool>(
         }
         proj[b] = pb.map(|v| v.0);
         gmax[b] = gm.0;
+        gmin[b] = gn.0;
         nus[b] = nu.0;
     }
     t.proj = proj;
     t.gmax = gmax;
+    t.gmin = gmin;
     t.nusable = nus;
 }
 
@@ -417,6 +431,7 @@ struct Pending {
     slot: usize,
     b: Vec3,
     mean: f32,
+    floor: f32,
     redundant: bool,
 }
 
@@ -434,10 +449,9 @@ pub struct Packed {
     pending: Vec<Pending>,
     loaded: usize,
     ln: Lanes,
-    // The lanes' samples.
+    // The lanes' samples (grey −1 where clipped, as in the tile).
     grey: Vec<V>,
     rgb: [Vec<V>; 3],
-    base: Vec<V>,
     dir: [Vec<V>; 3],
     /// Shared lights' products for `normal_eq_shared` (empty for near lights).
     outer: Vec<[f32; 9]>,
@@ -465,12 +479,12 @@ impl Packed {
                 slot: [0; L],
                 b: [DZ; 3],
                 mean: Z,
+                floor: Z,
                 redundant: [false; L],
                 iterations: [0; L],
             },
             grey: p.clone(),
             rgb: [p.clone(), p.clone(), p.clone()],
-            base: p.clone(),
             dir,
             outer: if near { Vec::new() } else { outer_products(rows) },
             w: p.clone(),
@@ -479,13 +493,15 @@ impl Packed {
     }
 
     /// Lane `l` of tile block `blk` needs reweighting.
-    fn push(&mut self, blk: usize, l: usize, slot: usize, b: Vec3, mean: f32, nbase: f32) {
+    #[allow(clippy::too_many_arguments)]
+    fn push(&mut self, blk: usize, l: usize, slot: usize, b: Vec3, mean: f32, floor: f32, nbase: f32) {
         self.pending.push(Pending {
             blk,
             lane: l,
             slot,
             b,
             mean,
+            floor,
             redundant: nbase as usize >= MIN_REDUNDANT,
         });
     }
@@ -501,15 +517,24 @@ impl Packed {
         self.loaded += 1;
         let k = self.k;
         let r = q.blk * k..(q.blk + 1) * k;
+        // Checked once here, so that the copies below index their lanes unchecked.
+        assert!(l < L && q.lane < L, "IRLS lane {l} or tile lane {} out of range", q.lane);
+        let ql = q.lane;
         let put = |dst: &mut [V], src: &[V]| {
             for (d, s) in dst.iter_mut().zip(src) {
-                d[l] = s[q.lane];
+                d[l] = s[ql];
             }
         };
-        put(&mut self.grey, &t.grey[r.clone()]);
-        put(&mut self.base, &t.base[r.clone()]);
-        for a in 0..3 {
-            put(&mut self.rgb[a], &t.rgb[a][r.clone()]);
+        // The four sample planes in one loop.
+        let (src_g, [src_r, src_gr, src_b]) = (&t.grey[r.clone()][..k], &t.rgb);
+        let (src_r, src_gr, src_b) = (&src_r[r.clone()][..k], &src_gr[r.clone()][..k], &src_b[r.clone()][..k]);
+        let [dst_r, dst_gr, dst_b] = &mut self.rgb;
+        let (dst_g, dst_r, dst_gr, dst_b) = (&mut self.grey[..k], &mut dst_r[..k], &mut dst_gr[..k], &mut dst_b[..k]);
+        for j in 0..k {
+            dst_g[j][l] = src_g[j][ql];
+            dst_r[j][l] = src_r[j][ql];
+            dst_gr[j][l] = src_gr[j][ql];
+            dst_b[j][l] = src_b[j][ql];
         }
         if self.near {
             let d = t.dirs(q.blk);
@@ -523,6 +548,7 @@ impl Packed {
             ln.b[a][l] = q.b[a];
         }
         ln.mean[l] = q.mean;
+        ln.floor[l] = q.floor;
         ln.redundant[l] = q.redundant;
         ln.iterations[l] = 0;
         ln.state[l] = Lane::Start;
@@ -566,7 +592,8 @@ fn robust_tile<const FMA: bool>(
                 (projected(), [k as f32; L])
             } else {
                 let d = t.dirs(blk);
-                let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], &t.usable[r.clone()]);
+                let usable = Weights::Above([USABLE; L]);
+                let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], usable);
                 (lane_fit::solve(&a, &bv), cnt)
             };
             let mut floor = [f32::INFINITY; L];
@@ -581,42 +608,36 @@ fn robust_tile<const FMA: bool>(
             }
             floor
         };
-        // Pass 2: base weights (usable and above the shadow floor) and their fit.
+        // Pass 2: the fit over the base samples (usable and above the shadow floor).
         // Where every live lane keeps every sample (nothing clipped, nothing under the
-        // floor) the base fit is the all-lights fit of pass 1, already in hand.
+        // floor: the least stored grey is above the floor) the base fit is the
+        // all-lights fit of pass 1, already in hand.
         let fl = F8(floor);
-        let mut kept = ONE;
-        {
-            let (grey, usable, base) = (&t.grey[r.clone()], &t.usable[r.clone()], &mut t.base[r.clone()]);
-            for j in 0..k {
-                let bw = F8(grey[j]).gt_select(fl, F8(usable[j]), ZF);
-                base[j] = bw.0;
-                kept = kept.min(bw);
-            }
-        }
-        let (mut fit, cnt) = if all_usable && (0..L).all(|l| !live[l] || kept.0[l] >= 1.0) {
+        let kept_all = (0..L).all(|l| !live[l] || t.gmin[blk][l] > floor[l]);
+        let (mut fit, cnt) = if all_usable && kept_all {
             (projected(), [k as f32; L])
         } else {
             let d = dirs_of(&t.dir, t.near, k, blk);
-            let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], &t.base[r.clone()]);
+            let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], Weights::Above(floor));
             (lane_fit::solve(&a, &bv), cnt)
         };
+        // Every plane sliced to exactly `k`, so that the passes index them unchecked.
         let d = t.dirs(blk);
-        let g = &t.grey[r.clone()];
-        let base = &t.base[r.clone()];
+        let d = [&d[0][..k], &d[1][..k], &d[2][..k]];
+        let g = &t.grey[r.clone()][..k];
         for l in 0..L {
             fit.ok[l] &= live[l] && cnt[l] >= 3.0;
         }
         let u = fit.unit();
         // Pass 3, fused: residual statistics for the clean test and the finish sums.
-        let rgb = [&t.rgb[0][r.clone()], &t.rgb[1][r.clone()], &t.rgb[2][r.clone()]];
+        let rgb = [&t.rgb[0][r.clone()][..k], &t.rgb[1][r.clone()][..k], &t.rgb[2][r.clone()][..k]];
         let nv = u.n.map(F8);
         let rv = F8(u.rho_f32());
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut worst_v, mut gs) = (ZF, ZF, ZF, ZF, ZF);
         for j in 0..k {
-            let wj = F8(base[j]);
             let gv = F8(g[j]);
+            let wj = gv.gt_select(fl, ONE, ZF);
             let dot = dot3::<FMA>(nv, F8(d[0][j]), F8(d[1][j]), F8(d[2][j]));
             let s = dot.max(ZF);
             let rr = gv - rv * dot;
@@ -660,7 +681,7 @@ fn robust_tile<const FMA: bool>(
             if !u.ok[l] || clean[l] {
                 out.put(slot0 + p, &res[l]);
             } else {
-                pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], cnt[l]);
+                pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], floor[l], cnt[l]);
             }
         }
     }
@@ -686,6 +707,8 @@ struct Lanes {
     b: [D; 3],
     /// Mean grey of the base samples (the darker-half start's threshold).
     mean: V,
+    /// The shadow floor of phase 1: the base samples are those with a grey above it.
+    floor: V,
     redundant: [bool; L],
     iterations: [u8; L],
 }
@@ -725,21 +748,16 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         let (mut s0, mut s2) = (ZF, ZF);
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
+        let floor0 = F8(p.ln.floor);
         {
-            let Packed {
-                grey,
-                base,
-                dir,
-                w,
-                rgb,
-                ..
-            } = &*p;
+            let Packed { grey, dir, w, rgb, .. } = &*p;
             for j in 0..k {
                 let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
                 let gv = F8(grey[j]);
                 let wj = F8(w[j]);
                 let r = gv - dot3::<FMA>(bbf, x, y, z);
-                let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), F8(base[j]));
+                let base = gv.gt_select(floor0, ONE, ZF);
+                let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), base);
                 s0 = s0 + sel;
                 s2 = (sel * r).mad::<FMA>(r, s2);
                 let s = dot3::<FMA>(nvf, x, y, z).max(ZF);
@@ -812,17 +830,11 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         let (nv, mv) = (nvf, mv.map(F8));
         let (inv_c, inv_s, floor, tukey, start) = (F8(inv_c), F8(inv_s), F8(floor), F8(tukey), F8(start));
         let meanv = F8(p.ln.mean);
+        let floor0 = F8(p.ln.floor);
         // Refilled lanes start from their base fit.
         let bbf = p.ln.b.map(|a| F8(a.map(|v| v as f32)));
         {
-            let Packed {
-                grey,
-                base,
-                dir,
-                w,
-                next,
-                ..
-            } = &mut *p;
+            let Packed { grey, dir, w, next, .. } = &mut *p;
             // The weights first, then their normal equations in a pass of their own: in
             // one loop the ten sums and the seventeen constants outnumber the sixteen AVX2
             // registers, and sums that live in memory make every light wait on the last.
@@ -831,7 +843,7 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
                 let shading = dot3::<FMA>(nv, x, y, z);
                 let cos_m = dot3::<FMA>(mv, x, y, z);
                 let gv = F8(grey[j]);
-                let bw = F8(base[j]);
+                let bw = gv.gt_select(floor0, ONE, ZF);
                 let r = gv - dot3::<FMA>(bbf, x, y, z);
                 // The tighter cut only for a positive residual inside the specular cone.
                 let ic = r.gt_select(ZF, cos_m.gt_select(cone, inv_s, inv_c), inv_c);
@@ -845,7 +857,8 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
                 next[j] = wv.0;
             }
         }
-        let (a, bv, cnt) = normal_eq_any::<FMA>(&p.outer, [&p.dir[0], &p.dir[1], &p.dir[2]], &p.grey, &p.next);
+        let d = [&p.dir[0][..], &p.dir[1][..], &p.dir[2][..]];
+        let (a, bv, cnt) = normal_eq_any::<FMA>(&p.outer, d, &p.grey, Weights::Plane(&p.next));
         let sol = lane_fit::solve(&a, &bv);
         let mut moved = DZ;
         for l in 0..L {
@@ -862,7 +875,7 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
                         }
                     } else {
                         for j in 0..k {
-                            p.next[j][l] = p.base[j][l];
+                            p.next[j][l] = if p.grey[j][l] > p.ln.floor[l] { 1.0 } else { 0.0 };
                         }
                     }
                     p.ln.state[l] = Lane::Iter;

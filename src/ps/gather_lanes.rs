@@ -1,8 +1,9 @@
 //! The robust solver's gather of one full RGB block with explicit AVX2 vectors.
 //!
 //! The gather turns each light's eight interleaved u16 RGB samples into the tile's f32
-//! planes (RGB over the light's intensity, BT.601 grey, usable) and sums the
-//! least-squares projection on the way. Written on the lane type, each light cost about
+//! planes (RGB over the light's intensity, and the BT.601 grey, which is −1 where a
+//! channel is clipped: see [`super::block`]) and sums the least-squares projection on
+//! the way. Written on the lane type, each light cost about
 //! a hundred instructions: the light's constants looked up through the stack's frames,
 //! bounds checks, the zeroing of a padding buffer for partial blocks and the projection
 //! sums spilled to the stack. Here the per-light constants sit in one array, the frames'
@@ -59,15 +60,14 @@ impl<'a> GatherLights<'a> {
 pub struct BlockPlanes<'t> {
     pub grey: &'t mut [V],
     pub rgb: [&'t mut [V]; 3],
-    pub usable: &'t mut [V],
 }
 
-/// What the gather sums over a block: the projection, the greatest grey and the count
-/// of usable samples, per lane.
+/// What the gather sums over a block: the projection, the least stored grey (−1 when
+/// some sample is clipped) and the count of usable samples, per lane.
 #[derive(Debug, Clone, Copy)]
 pub struct BlockSums {
     pub proj: [V; 3],
-    pub gmax: V,
+    pub gmin: V,
     pub nusable: V,
 }
 
@@ -89,14 +89,15 @@ macro_rules! gather_block {
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
             let clipv = _mm256_set1_ps(clip);
-            let (mut p0, mut p1, mut p2, mut gm, mut nu) = (z, z, z, z, z);
+            let unusable = _mm256_set1_ps(-1.0);
+            let (mut p0, mut p1, mut p2, mut nu) = (z, z, z, z);
+            let mut gm = _mm256_set1_ps(f32::INFINITY);
             let BlockPlanes {
                 grey,
                 rgb: [rr, gg, bb],
-                usable,
             } = out;
-            let planes = grey.iter_mut().zip(rr.iter_mut()).zip(gg.iter_mut()).zip(bb.iter_mut()).zip(usable.iter_mut());
-            for ((s, c), ((((grey, r), g), b), usable)) in gl.data.iter().zip(&gl.consts).zip(planes) {
+            let planes = grey.iter_mut().zip(rr.iter_mut()).zip(gg.iter_mut()).zip(bb.iter_mut());
+            for ((s, c), (((grey, r), g), b)) in gl.data.iter().zip(&gl.consts).zip(planes) {
                 prefetch(s, at + ahead);
                 // No call may sit in this loop, not even a cold panic: a call clobbers
                 // every vector register. The caller has checked that the block is there.
@@ -113,19 +114,19 @@ macro_rules! gather_block {
                 *g = to_lanes(_mm256_mul_ps(xg, k!(1)));
                 *b = to_lanes(_mm256_mul_ps(xb, k!(2)));
                 let gv = _mm256_fmadd_ps(k!(5), xb, _mm256_fmadd_ps(k!(4), xg, _mm256_mul_ps(k!(3), xr)));
-                *grey = to_lanes(gv);
                 let top = _mm256_max_ps(_mm256_max_ps(xr, xg), xb);
-                let u = _mm256_and_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(top, clipv), one);
-                *usable = to_lanes(u);
+                let ok = _mm256_cmp_ps::<_CMP_LT_OQ>(top, clipv);
+                let marked = _mm256_blendv_ps(unusable, gv, ok);
+                *grey = to_lanes(marked);
                 p0 = _mm256_fmadd_ps(k!(6), gv, p0);
                 p1 = _mm256_fmadd_ps(k!(7), gv, p1);
                 p2 = _mm256_fmadd_ps(k!(8), gv, p2);
-                gm = _mm256_max_ps(gm, gv);
-                nu = _mm256_add_ps(nu, u);
+                gm = _mm256_min_ps(gm, marked);
+                nu = _mm256_add_ps(nu, _mm256_and_ps(ok, one));
             }
             BlockSums {
                 proj: [p0, p1, p2].map(to_lanes),
-                gmax: to_lanes(gm),
+                gmin: to_lanes(gm),
                 nusable: to_lanes(nu),
             }
         }

@@ -8,14 +8,37 @@ use super::lights::LightRows;
 /// The packed sums: a (xx, xy, xz, yy, yz, zz), b, count.
 pub type Sums = ([V; 6], [V; 3], V);
 
+/// The weights of one set of normal equations: a plane of weights, one per light, or
+/// 1 where the grey is above a per-lane threshold and 0 elsewhere. The robust solver's
+/// fits over the usable and the unshadowed samples are the second kind (see
+/// [`super::block`]: unusable samples carry a grey of −1), so they need no plane of
+/// their own.
+#[derive(Debug, Clone, Copy)]
+pub enum Weights<'a> {
+    Plane(&'a [V]),
+    Above(V),
+}
+
+impl Weights<'_> {
+    /// The weight of the sample with grey `g` at position `j`.
+    #[inline(always)]
+    fn at(&self, j: usize, g: F8) -> F8 {
+        match self {
+            Weights::Plane(w) => F8(w[j]),
+            Weights::Above(t) => g.gt_select(F8(*t), ONE, ZF),
+        }
+    }
+}
+
 /// Σ w·l·lᵀ (upper triangle), Σ w·g·l and the count of w > 0, per lane.
 #[inline(always)]
-pub fn normal_eq<const FMA: bool>(d: [&[V]; 3], g: &[V], w: &[V]) -> Sums {
+pub fn normal_eq<const FMA: bool>(d: [&[V]; 3], g: &[V], w: Weights<'_>) -> Sums {
     let k = g.len();
-    let (xs, ys, zs, w) = (&d[0][..k], &d[1][..k], &d[2][..k], &w[..k]);
+    let (xs, ys, zs) = (&d[0][..k], &d[1][..k], &d[2][..k]);
     let mut acc = NormalEq::new();
     for j in 0..k {
-        acc.add::<FMA>(F8(xs[j]), F8(ys[j]), F8(zs[j]), F8(g[j]), F8(w[j]));
+        let gv = F8(g[j]);
+        acc.add::<FMA>(F8(xs[j]), F8(ys[j]), F8(zs[j]), gv, w.at(j, gv));
     }
     acc.out()
 }
@@ -36,19 +59,24 @@ pub fn outer_products(rows: &LightRows) -> Vec<[f32; 9]> {
 /// registers. Forming w·x, w·y and w·z per light instead needs eighteen, and sums that
 /// spill to memory make every light wait for the previous one's store.
 #[inline(always)]
-pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: &[V]) -> Sums {
+pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: Weights<'_>) -> Sums {
     #[cfg(target_arch = "x86_64")]
     if FMA {
         // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2` and
         // `block::run_avx512`, which run after a run-time AVX2 + FMA check.
         #[allow(unsafe_code)]
-        return unsafe { shared_avx2(outer, g, w) };
+        return unsafe {
+            match w {
+                Weights::Plane(w) => shared_avx2::<false>(outer, g, w, [0.0; 8]),
+                Weights::Above(t) => shared_avx2::<true>(outer, g, g, t),
+            }
+        };
     }
     let mut a = [ZF; 6];
     let mut b = [ZF; 3];
     let mut cnt = ZF;
-    for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
-        let w = F8(w);
+    for (j, (c, &g)) in outer.iter().zip(g).enumerate() {
+        let w = w.at(j, F8(g));
         let wg = w * F8(g);
         for i in 0..6 {
             a[i] = F8::splat(c[i]).mad::<FMA>(w, a[i]);
@@ -64,7 +92,7 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: &[V]) -
 /// [`normal_eq_shared`] where the lights are shared (`outer` not empty), else
 /// [`normal_eq`] on the per-lane directions `d`.
 #[inline(always)]
-pub fn normal_eq_any<const FMA: bool>(outer: &[[f32; 9]], d: [&[V]; 3], g: &[V], w: &[V]) -> Sums {
+pub fn normal_eq_any<const FMA: bool>(outer: &[[f32; 9]], d: [&[V]; 3], g: &[V], w: Weights<'_>) -> Sums {
     if outer.is_empty() {
         normal_eq::<FMA>(d, g, w)
     } else {
@@ -111,19 +139,24 @@ impl NormalEq {
 
 /// [`normal_eq_shared`] with explicit AVX2 vectors: the ten sums are named registers (on
 /// the lane type the compiler splits some into 128-bit halves and keeps them on the
-/// stack).
+/// stack). `ABOVE`: the weights are `g > thr` (and `w` is not read), else `w`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn shared_avx2(outer: &[[f32; 9]], g: &[V], w: &[V]) -> Sums {
+fn shared_avx2<const ABOVE: bool>(outer: &[[f32; 9]], g: &[V], w: &[V], thr: V) -> Sums {
     use super::lanes::{from_lanes, to_lanes};
     use std::arch::x86_64::*;
     let z = _mm256_setzero_ps();
     let one = _mm256_set1_ps(1.0);
+    let thr = from_lanes(thr);
     let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (z, z, z, z, z, z);
     let (mut bx, mut by, mut bz, mut cnt) = (z, z, z, z);
     for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
-        let w = from_lanes(w);
+        let w = if ABOVE {
+            _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one)
+        } else {
+            from_lanes(w)
+        };
         let wg = _mm256_mul_ps(w, from_lanes(g));
         macro_rules! k {
             ($i:literal) => {
