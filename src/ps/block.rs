@@ -518,7 +518,11 @@ impl Packed {
         let k = self.k;
         let r = q.blk * k..(q.blk + 1) * k;
         // Checked once here, so that the copies below index their lanes unchecked.
-        assert!(l < L && q.lane < L, "IRLS lane {l} or tile lane {} out of range", q.lane);
+        assert!(
+            l < L && q.lane < L,
+            "IRLS lane {l} or tile lane {} out of range",
+            q.lane
+        );
         let ql = q.lane;
         let put = |dst: &mut [V], src: &[V]| {
             for (d, s) in dst.iter_mut().zip(src) {
@@ -630,7 +634,11 @@ fn robust_tile<const FMA: bool>(
         }
         let u = fit.unit();
         // Pass 3, fused: residual statistics for the clean test and the finish sums.
-        let rgb = [&t.rgb[0][r.clone()][..k], &t.rgb[1][r.clone()][..k], &t.rgb[2][r.clone()][..k]];
+        let rgb = [
+            &t.rgb[0][r.clone()][..k],
+            &t.rgb[1][r.clone()][..k],
+            &t.rgb[2][r.clone()][..k],
+        ];
         let nv = u.n.map(F8);
         let rv = F8(u.rho_f32());
         let mut num = [ZF; 3];
