@@ -759,6 +759,9 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         let floor0 = F8(p.ln.floor);
         {
             let Packed { grey, dir, w, rgb, .. } = &*p;
+            let (grey, w) = (&grey[..k], &w[..k]);
+            let dir = [&dir[0][..k], &dir[1][..k], &dir[2][..k]];
+            let rgb = [&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]];
             for j in 0..k {
                 let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
                 let gv = F8(grey[j]);
