@@ -846,6 +846,8 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         let bbf = p.ln.b.map(|a| F8(a.map(|v| v as f32)));
         {
             let Packed { grey, dir, w, next, .. } = &mut *p;
+            let (grey, w) = (&grey[..k], &w[..k]);
+            let dir = [&dir[0][..k], &dir[1][..k], &dir[2][..k]];
             // The weights first, then their normal equations in a pass of their own: in
             // one loop the ten sums and the seventeen constants outnumber the sixteen AVX2
             // registers, and sums that live in memory make every light wait on the last.
