@@ -24,7 +24,7 @@ use super::row_out::RowOut;
 use crate::stack::Stack;
 
 /// How far ahead of the block being solved each frame's samples are fetched, in pixels.
-const PREFETCH_PX: usize = 192;
+const PREFETCH_PX: usize = 64;
 
 /// Per-light constants of the one-pass solve, and the lights' cone.
 #[derive(Debug, Clone)]
