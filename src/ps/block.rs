@@ -27,7 +27,7 @@ use super::gather_lanes::GatherLights;
 use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
 use super::kernel::LUMA;
 use super::lane_fit::{self, Fit, Unit, D, DZ};
-use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
+use super::lanes::{dot3, f8s, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Weights};
@@ -212,8 +212,8 @@ fn gather<const FMA: bool>(
         for (j, &f) in rows.frame.iter().enumerate() {
             let img = &stack.frames[f].image;
             let inv = rows.inv_rgb[j];
-            let iv = inv.map(F8::splat);
-            let lw = [0, 1, 2].map(|c| F8::splat(LUMA[c] * inv[c]));
+            let iv = splats(inv);
+            let lw = splats([LUMA[0] * inv[0], LUMA[1] * inv[1], LUMA[2] * inv[2]]);
             let ch = img.channels;
             let at = (i0 + b * L) * ch;
             // The same block of the next tile, so that its lines are in by then.
@@ -237,7 +237,7 @@ fn gather<const FMA: bool>(
             };
             if let Some(p) = pinv {
                 let gv = if clamp { gr.min(ONE) } else { gr };
-                let pj = p[j].map(F8::splat);
+                let pj = splats(p[j]);
                 pb[0] = pj[0].mad::<FMA>(gv, pb[0]);
                 pb[1] = pj[1].mad::<FMA>(gv, pb[1]);
                 pb[2] = pj[2].mad::<FMA>(gv, pb[2]);
@@ -245,7 +245,7 @@ fn gather<const FMA: bool>(
                 nu = nu + u;
             }
         }
-        proj[b] = pb.map(|v| v.0);
+        proj[b] = vs(pb);
         gmax[b] = gm.0;
         gmin[b] = gn.0;
         nus[b] = nu.0;
@@ -316,7 +316,7 @@ fn finish_pass<const FMA: bool>(
     let k = g.len();
     let (xs, ys, zs) = (&d[0][..k], &d[1][..k], &d[2][..k]);
     let (rr, gg, bb) = (&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]);
-    let n = n.map(F8);
+    let n = f8s(n);
     let rho = F8(rho);
     let mut num = [ZF; 3];
     let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
@@ -341,7 +341,7 @@ fn finish_pass<const FMA: bool>(
         inl = inl + wj.gt_select(half, ONE, ZF);
     }
     Finish {
-        num: num.map(|v| v.0),
+        num: vs(num),
         den: den.0,
         wsum: wsum.0,
         res2: res2.0,
@@ -602,7 +602,7 @@ fn robust_tile<const FMA: bool>(
             };
             let mut floor = [f32::INFINITY; L];
             for l in 0..L {
-                let [x, y, z] = sol.b.map(|a| a[l]);
+                let [x, y, z] = [sol.b[0][l], sol.b[1][l], sol.b[2][l]];
                 let rho0 = (x * x + y * y + z * z).sqrt();
                 let dark = !job.keep_dark && rho0 < DARK_ALBEDO;
                 live[l] = live[l] & (cnt[l] >= 3.0) & sol.ok[l] & !dark;
@@ -639,7 +639,7 @@ fn robust_tile<const FMA: bool>(
             &t.rgb[1][r.clone()][..k],
             &t.rgb[2][r.clone()][..k],
         ];
-        let nv = u.n.map(F8);
+        let nv = f8s(u.n);
         let rv = F8(u.rho_f32());
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut worst_v, mut gs) = (ZF, ZF, ZF, ZF, ZF);
@@ -660,7 +660,7 @@ fn robust_tile<const FMA: bool>(
             gs = wj.mad::<FMA>(gv, gs);
         }
         let mut f = Finish {
-            num: num.map(|v| v.0),
+            num: vs(num),
             den: den.0,
             wsum: wsum.0,
             res2: res2.0,
@@ -747,12 +747,18 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         // Pass A: scale sums for the iterating lanes, finish sums for the finished ones.
         let fit = Fit {
             b: p.ln.b,
-            ok: std::array::from_fn(|l| p.ln.state[l] != Lane::Idle),
+            ok: [false; L],
         };
+        let mut fit = fit;
+        let mut red = ZF;
+        for l in 0..L {
+            fit.ok[l] = p.ln.state[l] != Lane::Idle;
+            red.0[l] = if p.ln.redundant[l] { 1.0 } else { 0.0 };
+        }
+        let fit = fit;
         let u = fit.unit();
-        let nvf = u.n.map(F8);
-        let bbf = fit.to_f32().map(F8);
-        let red = F8(std::array::from_fn(|l| if p.ln.redundant[l] { 1.0 } else { 0.0 }));
+        let nvf = f8s(u.n);
+        let bbf = f8s(fit.to_f32());
         let (mut s0, mut s2) = (ZF, ZF);
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
@@ -783,7 +789,7 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             }
         }
         let f = Finish {
-            num: num.map(|v| v.0),
+            num: vs(num),
             den: den.0,
             wsum: wsum.0,
             res2: res2.0,
@@ -799,7 +805,10 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             finished |= p.ln.state[l] == Lane::Done;
         }
         if finished {
-            let iters: [u8; L] = p.ln.iterations.map(|i| i.max(1));
+            let mut iters = [0u8; L];
+            for l in 0..L {
+                iters[l] = p.ln.iterations[l].max(1);
+            }
             let res = results(&f, &u, &iters);
             for l in 0..L {
                 if p.ln.state[l] == Lane::Done {
@@ -838,12 +847,17 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         }
         // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
         // unchanged otherwise) and their normal equations.
-        let (nv, mv) = (nvf, mv.map(F8));
+        let (nv, mv) = (nvf, f8s(mv));
         let (inv_c, inv_s, floor, tukey, start) = (F8(inv_c), F8(inv_s), F8(floor), F8(tukey), F8(start));
         let meanv = F8(p.ln.mean);
         let floor0 = F8(p.ln.floor);
         // Refilled lanes start from their base fit.
-        let bbf = p.ln.b.map(|a| F8(a.map(|v| v as f32)));
+        let mut bbf = [ZF; 3];
+        for a in 0..3 {
+            for l in 0..L {
+                bbf[a].0[l] = p.ln.b[a][l] as f32;
+            }
+        }
         {
             let Packed { grey, dir, w, next, .. } = &mut *p;
             let (grey, w) = (&grey[..k], &w[..k]);
@@ -875,7 +889,11 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         let sol = lane_fit::solve(&a, &bv);
         let mut moved = DZ;
         for l in 0..L {
-            let [dx, dy, dz] = [0, 1, 2].map(|a| sol.b[a][l] - p.ln.b[a][l]);
+            let [dx, dy, dz] = [
+                sol.b[0][l] - p.ln.b[0][l],
+                sol.b[1][l] - p.ln.b[1][l],
+                sol.b[2][l] - p.ln.b[2][l],
+            ];
             moved[l] = (dx * dx + dy * dy + dz * dz).sqrt() / u.rho[l].max(1e-9);
         }
         for l in 0..L {

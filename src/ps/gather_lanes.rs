@@ -84,7 +84,7 @@ macro_rules! gather_block {
         #[target_feature(enable = $features)]
         #[inline(never)]
         pub fn $name(gl: &GatherLights<'_>, at: usize, ahead: usize, clip: f32, out: BlockPlanes<'_>) -> BlockSums {
-            use super::lanes::{prefetch, rgb_avx2, rgb_block, to_lanes};
+            use super::lanes::{lanes_of, prefetch, rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
@@ -125,7 +125,7 @@ macro_rules! gather_block {
                 nu = _mm256_add_ps(nu, _mm256_and_ps(ok, one));
             }
             BlockSums {
-                proj: [p0, p1, p2].map(to_lanes),
+                proj: lanes_of([p0, p1, p2]),
                 gmin: to_lanes(gm),
                 nusable: to_lanes(nu),
             }

@@ -104,6 +104,40 @@ pub fn dot3<const FMA: bool>(a: [F8; 3], x: F8, y: F8, z: F8) -> F8 {
 }
 
 pub const ZF: F8 = F8(Z);
+
+/// Lanes of `N` values as [`F8`]s. These loops stand in for array `map`s, which in the
+/// large kernel functions the compiler sometimes leaves out of line: a call in a pass
+/// over the lights clobbers every vector register, and which `map`s it keeps inline
+/// changes with unrelated code.
+#[inline(always)]
+pub fn f8s<const N: usize>(v: [V; N]) -> [F8; N] {
+    let mut out = [ZF; N];
+    for i in 0..N {
+        out[i] = F8(v[i]);
+    }
+    out
+}
+
+/// [`F8`]s as plain lanes (see [`f8s`]).
+#[inline(always)]
+pub fn vs<const N: usize>(v: [F8; N]) -> [V; N] {
+    let mut out = [Z; N];
+    for i in 0..N {
+        out[i] = v[i].0;
+    }
+    out
+}
+
+/// Every constant of `c` in all lanes (see [`f8s`]).
+#[inline(always)]
+pub fn splats<const N: usize>(c: [f32; N]) -> [F8; N] {
+    let mut out = [ZF; N];
+    for i in 0..N {
+        out[i] = F8::splat(c[i]);
+    }
+    out
+}
+
 pub const ONE: F8 = F8([1.0; L]);
 
 #[inline(always)]
@@ -148,7 +182,7 @@ pub fn load_rgb<const SIMD: bool>(src: &[u16], channels: usize, lanes: usize) ->
             out[1][l] = f32::from(s[3 * l + 1]);
             out[2][l] = f32::from(s[3 * l + 2]);
         }
-        out.map(F8)
+        f8s(out)
     } else {
         let mut g = Z;
         for (o, &v) in g.iter_mut().zip(&src[..lanes]) {
@@ -193,6 +227,7 @@ const fn blend_mask(c: usize, r: usize) -> i32 {
 /// Channel `c`'s eight samples of a 24-sample RGB block, in order, as u16 words.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[inline]
 #[allow(unsafe_code)]
 fn channel_words(r: [std::arch::x86_64::__m128i; 3], c: usize) -> std::arch::x86_64::__m128i {
     use std::arch::x86_64::*;
@@ -207,19 +242,35 @@ fn channel_words(r: [std::arch::x86_64::__m128i; 3], c: usize) -> std::arch::x86
     _mm_shuffle_epi8(x, mask)
 }
 
+/// Eight u16 words as eight f32.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn widen(w: std::arch::x86_64::__m128i) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(w))
+}
+
 /// A 24-sample RGB block as three vectors of eight f32 (R, G, B).
 ///
 /// # Safety
 /// Callers outside AVX2 code must have checked that the CPU has AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
+#[inline]
 #[allow(unsafe_code)]
 pub fn rgb_avx2(s: &[u16; 3 * L]) -> [std::arch::x86_64::__m256; 3] {
     use std::arch::x86_64::*;
     let p = s.as_ptr().cast::<__m128i>();
     // SAFETY: the three unaligned loads read exactly the 48 bytes of `s`.
     let r = unsafe { [_mm_loadu_si128(p), _mm_loadu_si128(p.add(1)), _mm_loadu_si128(p.add(2))] };
-    [0, 1, 2].map(|c| _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(channel_words(r, c))))
+    // Written out, not with an array `map`: the closure is not always inlined, and a
+    // call in the solvers' loops clobbers every vector register.
+    [
+        widen(channel_words(r, 0)),
+        widen(channel_words(r, 1)),
+        widen(channel_words(r, 2)),
+    ]
 }
 
 /// [`rgb_avx2`] as lanes.
@@ -230,7 +281,7 @@ fn deinterleave_avx2(s: &[u16; 3 * L]) -> [F8; 3] {
     // SAFETY: only the AVX2 kernels (`SIMD`, compiled inside `block::run_avx2`, which
     // runs after a run-time AVX2 + FMA check) get here.
     let v = unsafe { rgb_avx2(s) };
-    v.map(|x| F8(to_lanes(x)))
+    f8s(lanes_of(v))
 }
 
 /// An AVX vector as lanes.
@@ -241,6 +292,17 @@ pub fn to_lanes(x: std::arch::x86_64::__m256) -> V {
     // SAFETY: `__m256` and `[f32; 8]` have the same size, and every bit pattern is a
     // valid f32.
     unsafe { std::mem::transmute::<std::arch::x86_64::__m256, V>(x) }
+}
+
+/// AVX vectors as lanes (see [`f8s`]).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn lanes_of<const N: usize>(x: [std::arch::x86_64::__m256; N]) -> [V; N] {
+    let mut out = [Z; N];
+    for i in 0..N {
+        out[i] = to_lanes(x[i]);
+    }
+    out
 }
 
 /// Lanes as an AVX vector.

@@ -19,27 +19,50 @@
 use super::kernel::LUMA;
 use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
-use super::pixel::PixelResult;
 use super::row_out::RowOut;
 use crate::stack::Stack;
 
 /// How far ahead of the block being solved each frame's samples are fetched, in pixels.
 const PREFETCH_PX: usize = 64;
 
+/// Per-light constants of the one-pass solve: the grey weights `LUMA_c / e_c` (3) and
+/// `l_j / e_c` per channel (9).
+const NC: usize = 12;
+
+/// Eight copies of one constant, aligned, so that a multiply-add of the block sums takes
+/// it straight from memory: a broadcast per constant, light and block was a fifth of the
+/// loop's instructions.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(32))]
+struct Splat(V);
+
 /// Per-light constants of the one-pass solve, and the lights' cone.
 #[derive(Debug, Clone)]
 pub struct LsLights {
-    /// Per light: grey weights `LUMA_c / e_c` (3), the pseudo-inverse row (3) and
-    /// `l_j / e_c` per channel (9).
-    consts: Vec<[f32; 15]>,
-    dir: Vec<[f32; 3]>,
-    inv: Vec<[f32; 3]>,
-    /// LᵀL, packed upper triangle (xx, xy, xz, yy, yz, zz).
+    consts: Vec<[Splat; NC]>,
+    /// Rows of the pseudo-inverse (LᵀL)⁻¹Lᵀ, for the blocks whose grey clips.
+    pinv: Vec<[f32; 3]>,
+    /// LᵀL and its inverse, packed upper triangles (xx, xy, xz, yy, yz, zz).
     m: [f32; 6],
+    m_inv: [f32; 6],
     /// Unit axis of the lights' cone and the least `n·axis` at which every light is
     /// in front of the surface (> 1 when no such normal exists).
     axis: [f32; 3],
     min_cos: f32,
+    /// The lights, widest from the axis first (see [`Wide`]).
+    wide: Vec<Wide>,
+}
+
+/// A light as the test for lights behind the surface reads it. A light at angle θ from
+/// the axis can be behind a normal at angle φ from it only if θ + φ > 90°; with the
+/// lights sorted by θ, a block tests only the lights wider than 90° − φ of its most
+/// tilted normal, not every light.
+#[derive(Debug, Clone, Copy)]
+struct Wide {
+    j: usize,
+    theta: f32,
+    dir: [f32; 3],
+    inv: [f32; 3],
 }
 
 impl LsLights {
@@ -48,20 +71,21 @@ impl LsLights {
         let inv = rows.inv_rgb.clone();
         let consts = (0..dir.len())
             .map(|j| {
-                let mut c = [0.0f32; 15];
+                let mut c = [Splat(Z); NC];
                 for ch in 0..3 {
-                    c[ch] = LUMA[ch] * inv[j][ch];
-                    c[3 + ch] = pinv[j][ch];
+                    c[ch] = Splat([LUMA[ch] * inv[j][ch]; L]);
                     for a in 0..3 {
-                        c[6 + 3 * ch + a] = inv[j][ch] * dir[j][a];
+                        c[3 + 3 * ch + a] = Splat([inv[j][ch] * dir[j][a]; L]);
                     }
                 }
                 c
             })
             .collect();
         let mut m = [0.0f64; 6];
+        let mut m_inv = [0.0f64; 6];
         let mut sum = [0.0f64; 3];
-        for d in &rows.dir {
+        // (LᵀL)⁻¹ = PPᵀ for P = (LᵀL)⁻¹Lᵀ: the inverse that matches the rows given.
+        for (d, p) in rows.dir.iter().zip(pinv) {
             let [x, y, z] = *d;
             m = [
                 m[0] + x * x,
@@ -70,6 +94,15 @@ impl LsLights {
                 m[3] + y * y,
                 m[4] + y * z,
                 m[5] + z * z,
+            ];
+            let [px, py, pz] = p.map(f64::from);
+            m_inv = [
+                m_inv[0] + px * px,
+                m_inv[1] + px * py,
+                m_inv[2] + px * pz,
+                m_inv[3] + py * py,
+                m_inv[4] + py * pz,
+                m_inv[5] + pz * pz,
             ];
             for a in 0..3 {
                 sum[a] += d[a];
@@ -90,11 +123,27 @@ impl LsLights {
         } else {
             2.0
         };
+        let mut wide: Vec<Wide> = rows
+            .dir
+            .iter()
+            .enumerate()
+            .map(|(j, d)| {
+                let c = crate::geom::dot(*d, axis) / crate::geom::norm(*d).max(1e-12);
+                Wide {
+                    j,
+                    theta: c.clamp(-1.0, 1.0).acos() as f32,
+                    dir: dir[j],
+                    inv: inv[j],
+                }
+            })
+            .collect();
+        wide.sort_by(|a, b| b.theta.total_cmp(&a.theta));
         Self {
+            wide,
             consts,
-            dir,
-            inv,
+            pinv: pinv.to_vec(),
             m: m.map(|v| v as f32),
+            m_inv: m_inv.map(|v| v as f32),
             axis: axis.map(|v| v as f32),
             min_cos,
         }
@@ -112,11 +161,23 @@ impl LsLights {
 /// `vᵀMv` lane-wise for the packed symmetric `m`.
 #[inline(always)]
 fn quad<const FMA: bool>(m: &[f32; 6], v: [F8; 3]) -> F8 {
-    let s = m.map(F8::splat);
+    let s = |i: usize| F8::splat(m[i]);
     let [x, y, z] = v;
-    let diag = dot3::<FMA>([s[0], s[3], s[5]], x * x, y * y, z * z);
-    let off = dot3::<FMA>([s[1], s[2], s[4]], x * y, x * z, y * z);
+    let diag = dot3::<FMA>([s(0), s(3), s(5)], x * x, y * y, z * z);
+    let off = dot3::<FMA>([s(1), s(2), s(4)], x * y, x * z, y * z);
     off.mad::<FMA>(F8::splat(2.0), diag)
+}
+
+/// `Mv` lane-wise for the packed symmetric `m`.
+#[inline(always)]
+fn sym_mul<const FMA: bool>(m: &[f32; 6], v: [F8; 3]) -> [F8; 3] {
+    let s = |i: usize| F8::splat(m[i]);
+    let [x, y, z] = v;
+    [
+        dot3::<FMA>([s(0), s(1), s(2)], x, y, z),
+        dot3::<FMA>([s(1), s(3), s(4)], x, y, z),
+        dot3::<FMA>([s(2), s(4), s(5)], x, y, z),
+    ]
 }
 
 /// Block `p0`'s samples under light `j` (`srcs`: each light's row segment and channels).
@@ -126,79 +187,113 @@ fn sample<const SIMD: bool>(srcs: &[(&[u16], usize)], j: usize, p0: usize, lanes
     load_rgb::<SIMD>(&s[p0 * ch..], ch, lanes)
 }
 
-/// A block's sums of the one-pass solve: b (3), Σ g² (1), A_r, A_g, A_b (3 each).
-type Sums = [V; 13];
+/// The grey of one light's samples, unclipped: `Σ_c (LUMA_c / e_c)·x_c`.
+#[inline(always)]
+fn grey<const FMA: bool>(c: &[Splat; NC], x: [F8; 3]) -> F8 {
+    dot3::<FMA>([F8(c[0].0), F8(c[1].0), F8(c[2].0)], x[0], x[1], x[2])
+}
+
+/// A block's sums of the one-pass solve: `A_r`, `A_g`, `A_b` (3 each), `Σ min(g, 1)²`
+/// and the largest unclipped grey (which says whether [`clipped`] is needed).
+///
+/// The projection `b = Σ min(g, 1)·p_j` is not summed: where no grey clips it is
+/// `(LᵀL)⁻¹ Σ_c LUMA_c·A_c`, since the grey is linear in the channels. That leaves
+/// eleven accumulators, which with the constants read from memory fit AVX2's sixteen
+/// registers with the samples: thirteen spilled two every light.
+type Sums = [V; 11];
 
 /// [`Sums`] of block `p0` (`lanes` real pixels), portable.
 #[inline(always)]
-fn sums<const FMA: bool>(srcs: &[(&[u16], usize)], consts: &[[f32; 15]], p0: usize, lanes: usize) -> Sums {
-    let mut s = [ZF; 13];
+fn sums<const FMA: bool>(srcs: &[(&[u16], usize)], consts: &[[Splat; NC]], p0: usize, lanes: usize) -> Sums {
+    let mut s = [ZF; 10];
+    let mut gmax = ZF;
     for (j, c) in consts.iter().enumerate() {
         let x = sample::<FMA>(srcs, j, p0, lanes);
-        let sp = |i: usize| F8::splat(c[i]);
-        let g = dot3::<FMA>([sp(0), sp(1), sp(2)], x[0], x[1], x[2]).min(ONE);
-        for a in 0..3 {
-            s[a] = sp(3 + a).mad::<FMA>(g, s[a]);
-        }
-        s[3] = g.mad::<FMA>(g, s[3]);
+        let g = grey::<FMA>(c, x);
+        gmax = gmax.max(g);
+        let g = g.min(ONE);
+        s[9] = g.mad::<FMA>(g, s[9]);
         for ch in 0..3 {
             for a in 0..3 {
-                s[4 + 3 * ch + a] = sp(6 + 3 * ch + a).mad::<FMA>(x[ch], s[4 + 3 * ch + a]);
+                s[3 * ch + a] = F8(c[3 + 3 * ch + a].0).mad::<FMA>(x[ch], s[3 * ch + a]);
             }
         }
     }
-    s.map(|v| v.0)
+    let mut out = [Z; 11];
+    for (o, v) in out.iter_mut().zip(s) {
+        *o = v.0;
+    }
+    out[10] = gmax.0;
+    out
 }
 
+/// What the clip of the grey at 1 takes out of the projection: `Σ max(g − 1, 0)·p_j`.
+/// Only blocks where some grey clips get here, so it reads their samples again (from
+/// cache) on the lane type.
+#[inline(always)]
+fn clipped<const FMA: bool>(srcs: &[(&[u16], usize)], ll: &LsLights, p0: usize, lanes: usize) -> [F8; 3] {
+    let mut c = [ZF; 3];
+    for (j, (k, p)) in ll.consts.iter().zip(&ll.pinv).enumerate() {
+        let over = (grey::<FMA>(k, sample::<FMA>(srcs, j, p0, lanes)) - ONE).max(ZF);
+        for a in 0..3 {
+            c[a] = F8::splat(p[a]).mad::<FMA>(over, c[a]);
+        }
+    }
+    c
+}
+
+/// What a block past the end of a row segment reads as.
+static NO_BLOCK: [u16; 3 * L] = [0; 3 * L];
+
 /// [`Sums`] of a full RGB block with explicit vectors, stamped out per instruction set.
-/// The thirteen accumulators must stay in registers, or every light waits for the
-/// previous one's store: so they are named vectors (on the lane type the compiler keeps
-/// them on the stack). With AVX-512VL the loop has 32 vector registers and spills
-/// nothing; with AVX2's 16 it spills a few.
+/// The accumulators must stay in registers, or every light waits for the previous one's
+/// store: so they are named vectors (on the lane type the compiler keeps them on the
+/// stack).
 macro_rules! block_sums {
     ($name:ident, $features:literal) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        fn $name(srcs: &[(&[u16], usize)], consts: &[[f32; 15]], p0: usize) -> Sums {
-            use super::lanes::{rgb_avx2, rgb_block, to_lanes};
+        fn $name(srcs: &[(&[u16], usize)], consts: &[[Splat; NC]], p0: usize) -> Sums {
+            use super::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
-            let (mut b0, mut b1, mut b2, mut g2) = (z, z, z, z);
+            let (mut g2, mut gmax) = (z, z);
             let (mut rx, mut ry, mut rz) = (z, z, z);
             let (mut gx, mut gy, mut gz) = (z, z, z);
             let (mut bx, mut by, mut bz) = (z, z, z);
             for (&(s, _), c) in srcs.iter().zip(consts) {
                 prefetch(s, (p0 + PREFETCH_PX) * 3);
                 // No call may sit in this loop, not even a cold panic: a call clobbers
-                // every vector register. The caller has checked that the block is there.
-                let Some(block) = rgb_block(s, p0 * 3) else {
-                    continue;
-                };
+                // every vector register. Nor a second path through it: the register
+                // allocator then shuffles the accumulators between registers on every
+                // light. The caller has checked that the block is there; were it not,
+                // the select reads zeros.
+                let block = rgb_block(s, p0 * 3).unwrap_or(&NO_BLOCK);
                 let [xr, xg, xb] = rgb_avx2(block);
                 macro_rules! k {
                     ($i:literal) => {
-                        _mm256_set1_ps(c[$i])
+                        from_lanes(c[$i].0)
                     };
                 }
                 let g = _mm256_fmadd_ps(k!(2), xb, _mm256_fmadd_ps(k!(1), xg, _mm256_mul_ps(k!(0), xr)));
+                gmax = _mm256_max_ps(gmax, g);
                 let g = _mm256_min_ps(g, one);
-                b0 = _mm256_fmadd_ps(k!(3), g, b0);
-                b1 = _mm256_fmadd_ps(k!(4), g, b1);
-                b2 = _mm256_fmadd_ps(k!(5), g, b2);
                 g2 = _mm256_fmadd_ps(g, g, g2);
-                rx = _mm256_fmadd_ps(k!(6), xr, rx);
-                ry = _mm256_fmadd_ps(k!(7), xr, ry);
-                rz = _mm256_fmadd_ps(k!(8), xr, rz);
-                gx = _mm256_fmadd_ps(k!(9), xg, gx);
-                gy = _mm256_fmadd_ps(k!(10), xg, gy);
-                gz = _mm256_fmadd_ps(k!(11), xg, gz);
-                bx = _mm256_fmadd_ps(k!(12), xb, bx);
-                by = _mm256_fmadd_ps(k!(13), xb, by);
-                bz = _mm256_fmadd_ps(k!(14), xb, bz);
+                rx = _mm256_fmadd_ps(k!(3), xr, rx);
+                ry = _mm256_fmadd_ps(k!(4), xr, ry);
+                rz = _mm256_fmadd_ps(k!(5), xr, rz);
+                gx = _mm256_fmadd_ps(k!(6), xg, gx);
+                gy = _mm256_fmadd_ps(k!(7), xg, gy);
+                gz = _mm256_fmadd_ps(k!(8), xg, gz);
+                bx = _mm256_fmadd_ps(k!(9), xb, bx);
+                by = _mm256_fmadd_ps(k!(10), xb, by);
+                bz = _mm256_fmadd_ps(k!(11), xb, bz);
             }
-            [b0, b1, b2, g2, rx, ry, rz, gx, gy, gz, bx, by, bz].map(to_lanes)
+            // Written out, not with an array `map` (see `lanes::rgb_avx2`).
+            let t = to_lanes;
+            [t(rx), t(ry), t(rz), t(gx), t(gy), t(gz), t(bx), t(by), t(bz), t(g2), t(gmax)]
         }
     };
 }
@@ -212,15 +307,13 @@ macro_rules! behind_lights {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        fn $name(srcs: &[(&[u16], usize)], ll: &LsLights, p0: usize, nv: [V; 3], live: i32) -> [V; 4] {
-            use super::lanes::{rgb_avx2, rgb_block, to_lanes};
+        fn $name(srcs: &[(&[u16], usize)], lights: &[Wide], p0: usize, nv: [V; 3], live: i32) -> [V; 4] {
+            use super::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
-            // SAFETY: each unaligned load reads the 32 bytes of one `[f32; 8]`.
-            #[allow(unsafe_code)]
-            let [nx, ny, nz] = nv.map(|v| unsafe { _mm256_loadu_ps(v.as_ptr()) });
+            let [nx, ny, nz] = [from_lanes(nv[0]), from_lanes(nv[1]), from_lanes(nv[2])];
             let (mut cr, mut cg, mut cb, mut cd) = (z, z, z, z);
-            for (j, (d, inv)) in ll.dir.iter().zip(&ll.inv).enumerate() {
+            for &Wide { j, dir: d, inv, .. } in lights {
                 let dot = _mm256_fmadd_ps(
                     _mm256_set1_ps(d[2]),
                     nz,
@@ -239,7 +332,7 @@ macro_rules! behind_lights {
                 cg = _mm256_fmadd_ps(behind, _mm256_mul_ps(xg, _mm256_set1_ps(inv[1])), cg);
                 cb = _mm256_fmadd_ps(behind, _mm256_mul_ps(xb, _mm256_set1_ps(inv[2])), cb);
             }
-            [cr, cg, cb, cd].map(to_lanes)
+            [to_lanes(cr), to_lanes(cg), to_lanes(cb), to_lanes(cd)]
         }
     };
 }
@@ -253,14 +346,14 @@ block_sums!(sums_avx512, "avx2,fma,avx512f,avx512vl");
 #[inline(always)]
 fn behind_portable<const FMA: bool>(
     srcs: &[(&[u16], usize)],
-    ll: &LsLights,
+    lights: &[Wide],
     p0: usize,
     lanes: usize,
     nv: [F8; 3],
 ) -> [F8; 4] {
     let mut c = [ZF; 4];
-    for (j, (d, inv)) in ll.dir.iter().zip(&ll.inv).enumerate() {
-        let d = d.map(F8::splat);
+    for &Wide { j, dir: d, inv, .. } in lights {
+        let d = [F8::splat(d[0]), F8::splat(d[1]), F8::splat(d[2])];
         let behind = dot3::<FMA>(nv, d[0], d[1], d[2]).min(ZF);
         if behind.0.iter().all(|&b| b >= 0.0) {
             continue;
@@ -305,7 +398,7 @@ pub fn solve<const FMA: bool>(
         if !want[p0..p0 + lanes].iter().any(|&v| v) {
             continue;
         }
-        let [b0, b1, b2, g2, rx, ry, rz, gx, gy, gz, bx, by, bz] = if FMA && lanes == L && rgb {
+        let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = if FMA && lanes == L && rgb {
             #[cfg(target_arch = "x86_64")]
             {
                 // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2`, which
@@ -324,23 +417,43 @@ pub fn solve<const FMA: bool>(
             sums::<FMA>(&srcs, &ll.consts, p0, lanes)
         } else {
             sums::<FMA>(&srcs, &ll.consts, p0, lanes)
-        }
-        .map(F8);
-        let pb = [b0, b1, b2];
+        };
+        let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = [
+            F8(rx),
+            F8(ry),
+            F8(rz),
+            F8(gx),
+            F8(gy),
+            F8(gz),
+            F8(bx),
+            F8(by),
+            F8(bz),
+            F8(g2),
+            F8(gmax),
+        ];
         let acc = [[rx, ry, rz], [gx, gy, gz], [bx, by, bz]];
+        // b = (LᵀL)⁻¹ Σ g·l_j, with Σ g·l_j = Σ_c LUMA_c·A_c; then what the clip takes out.
+        let luma = [F8::splat(LUMA[0]), F8::splat(LUMA[1]), F8::splat(LUMA[2])];
+        let gl = [
+            dot3::<FMA>(luma, acc[0][0], acc[1][0], acc[2][0]),
+            dot3::<FMA>(luma, acc[0][1], acc[1][1], acc[2][1]),
+            dot3::<FMA>(luma, acc[0][2], acc[1][2], acc[2][2]),
+        ];
+        let mut pb = sym_mul::<FMA>(&ll.m_inv, gl);
+        if gmax.0.iter().any(|&v| v > 1.0) {
+            let c = clipped::<FMA>(&srcs, ll, p0, lanes);
+            pb = [pb[0] - c[0], pb[1] - c[1], pb[2] - c[2]];
+        }
         // The unit normal per lane; a lane with no light on it (Σ g² = 0) or no normal
-        // is refused.
+        // is refused. Branch-free over the lanes (`&`, selects), so it vectorises.
         let rho2 = dot3::<FMA>(pb, pb[0], pb[1], pb[2]);
-        let mut rho = Z;
         let mut inv_rho = Z;
         let mut ok = [false; L];
-        for l in 0..lanes {
+        for l in 0..L {
             let r = rho2.0[l].sqrt();
-            if g2.0[l] > 0.0 && r.is_finite() && r > 0.0 {
-                ok[l] = true;
-                rho[l] = r;
-                inv_rho[l] = 1.0 / r;
-            }
+            let good = (g2.0[l] > 0.0) & (r > 0.0) & (r < f32::INFINITY);
+            ok[l] = good;
+            inv_rho[l] = if good { 1.0 / r } else { 0.0 };
         }
         let ir = F8(inv_rho);
         // Written out, not with array `map`s: in the large kernel functions the compiler
@@ -358,10 +471,19 @@ pub fn solve<const FMA: bool>(
         // the albedo sums.
         let ax = [F8::splat(ll.axis[0]), F8::splat(ll.axis[1]), F8::splat(ll.axis[2])];
         let facing = dot3::<FMA>(ax, nv[0], nv[1], nv[2]);
-        let live = (0..lanes)
-            .filter(|&l| ok[l] && facing.0[l] < ll.min_cos)
-            .fold(0i32, |m, l| m | 1 << l);
+        let mut live = 0i32;
+        let mut least = 1.0f32;
+        for l in 0..lanes {
+            if ok[l] && facing.0[l] < ll.min_cos {
+                live |= 1 << l;
+                least = least.min(facing.0[l]);
+            }
+        }
         if live != 0 {
+            // The lights wider than 90° − φ of the most tilted normal (a margin for the
+            // f32 normal), widest first.
+            let limit = std::f32::consts::FRAC_PI_2 - least.clamp(-1.0, 1.0).acos() - 1e-3;
+            let lights = &ll.wide[..ll.wide.partition_point(|w| w.theta > limit)];
             let mut fix = None;
             #[cfg(target_arch = "x86_64")]
             if FMA && lanes == L && rgb {
@@ -370,15 +492,15 @@ pub fn solve<const FMA: bool>(
                 #[allow(unsafe_code)]
                 unsafe {
                     fix = Some(if avx512 {
-                        behind_avx512(&srcs, ll, p0, nvv, live)
+                        behind_avx512(&srcs, lights, p0, nvv, live)
                     } else {
-                        behind_avx2(&srcs, ll, p0, nvv, live)
+                        behind_avx2(&srcs, lights, p0, nvv, live)
                     });
                 }
             }
             let [cr, cg, cb, cd] = match fix {
                 Some([r, g, b, d]) => [F8(r), F8(g), F8(b), F8(d)],
-                None => behind_portable::<FMA>(&srcs, ll, p0, lanes, nv),
+                None => behind_portable::<FMA>(&srcs, lights, p0, lanes, nv),
             };
             // The corrections are Σ b·x̃ and Σ b² over the lights behind (b = n·l < 0).
             den = den - cd;
@@ -405,22 +527,12 @@ pub fn solve<const FMA: bool>(
             conf[l] = (1.0 - rel_rms * 5.0).clamp(0.0, 1.0) * coverage;
         }
         let inliers = k.min(usize::from(u16::MAX)) as u16;
+        let mut keep = [false; L];
         for l in 0..lanes {
-            if !want[p0 + l] {
-                continue;
-            }
-            let r = if ok[l] && den.0[l] > 1e-12 && k >= 3 {
-                PixelResult {
-                    normal: Some([nv[0].0[l], nv[1].0[l], nv[2].0[l]]),
-                    albedo: [albedo[0].0[l], albedo[1].0[l], albedo[2].0[l]],
-                    confidence: conf[l],
-                    inliers,
-                    iterations: 0,
-                }
-            } else {
-                PixelResult::masked()
-            };
-            out.put(col0 + p0 + l, &r);
+            keep[l] = want[p0 + l] & ok[l] & (den.0[l] > 1e-12) & (k >= 3);
         }
+        let nv = [nv[0].0, nv[1].0, nv[2].0];
+        let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
+        out.put_block(col0 + p0, &keep[..lanes], &nv, &albedo, &conf, inliers);
     }
 }

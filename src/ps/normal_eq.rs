@@ -2,7 +2,7 @@
 //! and the count of w > 0, per lane. Every fit of the robust solver and the IRLS
 //! rounds are one of these, so they are a large part of its time.
 
-use super::lanes::{F8, ONE, V, ZF};
+use super::lanes::{vs, F8, ONE, V, ZF};
 use super::lights::LightRows;
 
 /// The packed sums: a (xx, xy, xz, yy, yz, zz), b, count.
@@ -86,7 +86,7 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: Weights
         }
         cnt = cnt + w.gt_select(ZF, ONE, ZF);
     }
-    (a.map(|v| v.0), b.map(|v| v.0), cnt.0)
+    (vs(a), vs(b), cnt.0)
 }
 
 /// [`normal_eq_shared`] where the lights are shared (`outer` not empty), else
@@ -133,7 +133,7 @@ impl NormalEq {
     }
     #[inline(always)]
     pub fn out(self) -> Sums {
-        (self.a.map(|v| v.0), self.b.map(|v| v.0), self.cnt.0)
+        (vs(self.a), vs(self.b), self.cnt.0)
     }
 }
 
@@ -144,7 +144,7 @@ impl NormalEq {
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
 fn shared_avx2<const ABOVE: bool>(outer: &[[f32; 9]], g: &[V], w: &[V], thr: V) -> Sums {
-    use super::lanes::{from_lanes, to_lanes};
+    use super::lanes::{from_lanes, lanes_of, to_lanes};
     use std::arch::x86_64::*;
     let z = _mm256_setzero_ps();
     let one = _mm256_set1_ps(1.0);
@@ -175,8 +175,8 @@ fn shared_avx2<const ABOVE: bool>(outer: &[[f32; 9]], g: &[V], w: &[V], thr: V) 
         cnt = _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one));
     }
     (
-        [xx, xy, xz, yy, yz, zz].map(to_lanes),
-        [bx, by, bz].map(to_lanes),
+        lanes_of([xx, xy, xz, yy, yz, zz]),
+        lanes_of([bx, by, bz]),
         to_lanes(cnt),
     )
 }

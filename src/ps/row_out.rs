@@ -4,6 +4,7 @@
 //! image. Until session 9 they wrote a row of [`PixelResult`]s that was then copied into
 //! the image: about a tenth of `ls`'s time went to that copy and to clearing the row.
 
+use super::lanes::{L, V};
 use super::pixel::PixelResult;
 
 /// Counts a pass reports.
@@ -46,16 +47,47 @@ impl RowOut<'_> {
     #[inline(always)]
     pub fn put(&mut self, col: usize, r: &PixelResult) {
         let Some(nv) = r.normal else { return };
-        self.normal[col] = nv;
-        self.albedo[col] = r.albedo;
-        self.mask[col] = true;
-        self.conf[col] = r.confidence;
-        self.inl[col] = r.inliers;
-        self.counts.solved += 1;
+        self.put_solved(col, nv, r.albedo, r.confidence, r.inliers);
         if r.iterations > 0 {
             self.counts.reweighted += 1;
             self.counts.iterations += usize::from(r.iterations);
         }
+    }
+
+    /// The pixels `l` of a block (starting at column `col`) where `keep[l]`, none of which
+    /// needed reweighting: the row is sliced once, so the stores carry no bounds checks.
+    #[inline(always)]
+    pub fn put_block(&mut self, col: usize, keep: &[bool], normal: &[V; 3], albedo: &[V; 3], conf: &V, inliers: u16) {
+        let n = keep.len().min(L);
+        let nrm = &mut self.normal[col..col + n];
+        let alb = &mut self.albedo[col..col + n];
+        let mask = &mut self.mask[col..col + n];
+        let cf = &mut self.conf[col..col + n];
+        let inl = &mut self.inl[col..col + n];
+        let mut solved = 0;
+        for l in 0..n {
+            if keep[l] {
+                nrm[l] = [normal[0][l], normal[1][l], normal[2][l]];
+                alb[l] = [albedo[0][l], albedo[1][l], albedo[2][l]];
+                mask[l] = true;
+                cf[l] = conf[l];
+                inl[l] = inliers;
+                solved += 1;
+            }
+        }
+        self.counts.solved += solved;
+    }
+
+    /// A solved pixel that needed no reweighting, from the lanes of a block: no
+    /// [`PixelResult`] to build and take apart.
+    #[inline(always)]
+    pub fn put_solved(&mut self, col: usize, normal: [f32; 3], albedo: [f32; 3], confidence: f32, inliers: u16) {
+        self.normal[col] = normal;
+        self.albedo[col] = albedo;
+        self.mask[col] = true;
+        self.conf[col] = confidence;
+        self.inl[col] = inliers;
+        self.counts.solved += 1;
     }
 }
 
