@@ -10,7 +10,7 @@
 //! samples in another, and the five sums stay in registers.
 
 use super::kernel::LUMA;
-use super::lanes::V;
+use super::lanes::{Splat, V};
 use super::lights::LightRows;
 use crate::stack::Stack;
 
@@ -19,7 +19,7 @@ use crate::stack::Stack;
 pub struct GatherLights<'a> {
     pub data: Vec<&'a [u16]>,
     /// `1/e_c` (3), `LUMA_c/e_c` (3) and the pseudo-inverse row (3; zero without one).
-    pub consts: Vec<[f32; 9]>,
+    pub consts: Vec<[Splat; 9]>,
     /// Every frame has three channels (the case [`gather_block_avx2`] handles).
     pub rgb: bool,
 }
@@ -49,6 +49,7 @@ impl<'a> GatherLights<'a> {
                     p[1],
                     p[2],
                 ]
+                .map(Splat::new)
             })
             .collect();
         Self { data, consts, rgb }
@@ -84,7 +85,7 @@ macro_rules! gather_block {
         #[target_feature(enable = $features)]
         #[inline(never)]
         pub fn $name(gl: &GatherLights<'_>, at: usize, ahead: usize, clip: f32, out: BlockPlanes<'_>) -> BlockSums {
-            use super::lanes::{lanes_of, prefetch, rgb_avx2, rgb_block, to_lanes};
+            use super::lanes::{from_lanes, lanes_of, prefetch, rgb_avx2, rgb_block, to_lanes, NO_BLOCK};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
@@ -100,14 +101,13 @@ macro_rules! gather_block {
             for ((s, c), (((grey, r), g), b)) in gl.data.iter().zip(&gl.consts).zip(planes) {
                 prefetch(s, at + ahead);
                 // No call may sit in this loop, not even a cold panic: a call clobbers
-                // every vector register. The caller has checked that the block is there.
-                let Some(block) = rgb_block(s, at) else {
-                    continue;
-                };
+                // every vector register. Nor a second path through it (see
+                // `lanes::NO_BLOCK`). The caller has checked that the block is there.
+                let block = rgb_block(s, at).unwrap_or(&NO_BLOCK);
                 let [xr, xg, xb] = rgb_avx2(block);
                 macro_rules! k {
                     ($i:literal) => {
-                        _mm256_set1_ps(c[$i])
+                        from_lanes(c[$i].0)
                     };
                 }
                 *r = to_lanes(_mm256_mul_ps(xr, k!(0)));

@@ -105,6 +105,19 @@ pub fn dot3<const FMA: bool>(a: [F8; 3], x: F8, y: F8, z: F8) -> F8 {
 
 pub const ZF: F8 = F8(Z);
 
+/// Eight copies of one per-light constant, aligned, so that the explicit-vector loops
+/// take it straight from memory as an operand: a broadcast per constant, light and
+/// block was a fifth of a loop's instructions.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(32))]
+pub struct Splat(pub V);
+
+impl Splat {
+    pub fn new(v: f32) -> Self {
+        Self([v; L])
+    }
+}
+
 /// Lanes of `N` values as [`F8`]s. These loops stand in for array `map`s, which in the
 /// large kernel functions the compiler sometimes leaves out of line: a call in a pass
 /// over the lights clobbers every vector register, and which `map`s it keeps inline
@@ -148,6 +161,12 @@ pub fn mad<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
         a * b + c
     }
 }
+
+/// What the explicit-vector loops read for a block past the end of a row segment, which
+/// their callers rule out. A select on this, not a `continue`: a second path through a
+/// loop over the lights makes the register allocator shuffle every accumulator from
+/// register to register on each light (a fifth more instructions in `ls`).
+pub static NO_BLOCK: [u16; 3 * L] = [0; 3 * L];
 
 /// The 24 interleaved RGB samples of the block of eight pixels that starts at sample
 /// `at`, or `None` past the end (the explicit-vector kernels' one bounds check).

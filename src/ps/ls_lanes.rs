@@ -17,7 +17,7 @@
 //! second pass over their samples, which are still in cache.
 
 use super::kernel::LUMA;
-use super::lanes::{dot3, load_rgb, prefetch, F8, L, ONE, V, Z, ZF};
+use super::lanes::{dot3, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::row_out::RowOut;
 use crate::stack::Stack;
@@ -28,13 +28,6 @@ const PREFETCH_PX: usize = 64;
 /// Per-light constants of the one-pass solve: the grey weights `LUMA_c / e_c` (3) and
 /// `l_j / e_c` per channel (9).
 const NC: usize = 12;
-
-/// Eight copies of one constant, aligned, so that a multiply-add of the block sums takes
-/// it straight from memory: a broadcast per constant, light and block was a fifth of the
-/// loop's instructions.
-#[derive(Debug, Clone, Copy)]
-#[repr(C, align(32))]
-struct Splat(V);
 
 /// Per-light constants of the one-pass solve, and the lights' cone.
 #[derive(Debug, Clone)]
@@ -71,11 +64,11 @@ impl LsLights {
         let inv = rows.inv_rgb.clone();
         let consts = (0..dir.len())
             .map(|j| {
-                let mut c = [Splat(Z); NC];
+                let mut c = [Splat::new(0.0); NC];
                 for ch in 0..3 {
-                    c[ch] = Splat([LUMA[ch] * inv[j][ch]; L]);
+                    c[ch] = Splat::new(LUMA[ch] * inv[j][ch]);
                     for a in 0..3 {
-                        c[3 + 3 * ch + a] = Splat([inv[j][ch] * dir[j][a]; L]);
+                        c[3 + 3 * ch + a] = Splat::new(inv[j][ch] * dir[j][a]);
                     }
                 }
                 c
@@ -242,9 +235,6 @@ fn clipped<const FMA: bool>(srcs: &[(&[u16], usize)], ll: &LsLights, p0: usize, 
     c
 }
 
-/// What a block past the end of a row segment reads as.
-static NO_BLOCK: [u16; 3 * L] = [0; 3 * L];
-
 /// [`Sums`] of a full RGB block with explicit vectors, stamped out per instruction set.
 /// The accumulators must stay in registers, or every light waits for the previous one's
 /// store: so they are named vectors (on the lane type the compiler keeps them on the
@@ -255,7 +245,7 @@ macro_rules! block_sums {
         #[target_feature(enable = $features)]
         #[inline(never)]
         fn $name(srcs: &[(&[u16], usize)], consts: &[[Splat; NC]], p0: usize) -> Sums {
-            use super::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes};
+            use super::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes, NO_BLOCK};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
@@ -266,10 +256,8 @@ macro_rules! block_sums {
             for (&(s, _), c) in srcs.iter().zip(consts) {
                 prefetch(s, (p0 + PREFETCH_PX) * 3);
                 // No call may sit in this loop, not even a cold panic: a call clobbers
-                // every vector register. Nor a second path through it: the register
-                // allocator then shuffles the accumulators between registers on every
-                // light. The caller has checked that the block is there; were it not,
-                // the select reads zeros.
+                // every vector register. Nor a second path through it (see
+                // `lanes::NO_BLOCK`). The caller has checked that the block is there.
                 let block = rgb_block(s, p0 * 3).unwrap_or(&NO_BLOCK);
                 let [xr, xg, xb] = rgb_avx2(block);
                 macro_rules! k {
