@@ -642,7 +642,9 @@ fn robust_tile<const FMA: bool>(
         let nv = f8s(u.n);
         let rv = F8(u.rho_f32());
         let mut num = [ZF; 3];
-        let (mut den, mut wsum, mut res2, mut worst_v, mut gs) = (ZF, ZF, ZF, ZF, ZF);
+        // The base weights are pass 2's (`g > floor`, or every sample where every one is
+        // kept), so their sum is its count: no accumulator for it.
+        let (mut den, mut res2, mut worst_v, mut gs) = (ZF, ZF, ZF, ZF);
         for j in 0..k {
             let gv = F8(g[j]);
             let wj = gv.gt_select(fl, ONE, ZF);
@@ -654,22 +656,20 @@ fn robust_tile<const FMA: bool>(
             num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
             num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
             den = ws.mad::<FMA>(s, den);
-            wsum = wsum + wj;
             res2 = (wj * rr).mad::<FMA>(rr, res2);
             worst_v = worst_v.max(rr.abs() * wj);
             gs = wj.mad::<FMA>(gv, gs);
         }
-        let mut f = Finish {
+        // Base weights are 0/1, so the inliers are their sum too.
+        let f = Finish {
             num: vs(num),
             den: den.0,
-            wsum: wsum.0,
+            wsum: cnt,
             res2: res2.0,
-            inliers: Z,
+            inliers: cnt,
         };
         let worst = worst_v.0;
         let gsum = gs.0;
-        // Base weights are 0/1, so the inliers are their sum.
-        f.inliers = f.wsum;
         let mut clean = [false; L];
         let mut mean = Z;
         for l in 0..L {
