@@ -32,8 +32,8 @@ use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Weights};
 use super::pixel::{
-    PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING,
-    SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
+    CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR,
+    SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
 };
 use super::row_out::RowOut;
 use super::tile::NearGeometry;
@@ -270,36 +270,48 @@ pub(super) struct Finish {
 /// inlier count, lane-wise (as [`super::pixel`]'s `finish`; masked where the lane has no
 /// normal), with one iteration count per lane.
 #[inline(always)]
-fn results(f: &Finish, u: &Unit, iterations: &[u8; L]) -> [PixelResult; L] {
-    let mut conf = Z;
-    let mut albedo = [Z; 3];
-    let mut good = [false; L];
+fn results(f: &Finish, u: &Unit) -> Results {
+    let mut r = Results {
+        good: [false; L],
+        albedo: [Z; 3],
+        conf: Z,
+        inliers: [0; L],
+    };
     for l in 0..L {
         let den = f64::from(f.den[l]);
-        good[l] = u.ok[l] & (f.inliers[l] >= 3.0) & (den > 1e-12);
+        r.good[l] = u.ok[l] & (f.inliers[l] >= 3.0) & (den > 1e-12);
         let rho = u.rho[l].max(1e-9);
         let rel_rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() / rho;
         let coverage = (f64::from(f.inliers[l]) / 6.0).min(1.0);
-        conf[l] = ((1.0 - rel_rms / 0.2).clamp(0.0, 1.0) * coverage) as f32;
+        r.conf[l] = ((1.0 - rel_rms / 0.2).clamp(0.0, 1.0) * coverage) as f32;
         for c in 0..3 {
-            albedo[c][l] = (f64::from(f.num[c][l]) / den).max(0.0) as f32;
+            r.albedo[c][l] = (f64::from(f.num[c][l]) / den).max(0.0) as f32;
+        }
+        r.inliers[l] = f.inliers[l].min(f32::from(u16::MAX)) as u16;
+    }
+    r
+}
+
+/// A block's results, lane-wise. They are stored straight into the row
+/// ([`Results::put`]): building a [`PixelResult`] per lane first, to be taken apart
+/// again by the store, was about 3% of robust.
+#[derive(Debug, Clone, Copy)]
+struct Results {
+    good: [bool; L],
+    albedo: [V; 3],
+    conf: V,
+    inliers: [u16; L],
+}
+
+impl Results {
+    /// Lane `l` into column `col` of `out` (nothing for a refused lane).
+    #[inline(always)]
+    fn put(&self, out: &mut RowOut<'_>, col: usize, u: &Unit, l: usize, iterations: u8) {
+        if self.good[l] {
+            let albedo = [self.albedo[0][l], self.albedo[1][l], self.albedo[2][l]];
+            out.put_solved(col, u.lane(l), albedo, self.conf[l], self.inliers[l], iterations);
         }
     }
-    // A loop, not `array::from_fn`: in the large kernel functions the compiler may leave
-    // the closure out of line (that alone was 3.6% of robust).
-    let mut out = [PixelResult::masked(); L];
-    for l in 0..L {
-        if good[l] {
-            out[l] = PixelResult {
-                normal: Some(u.lane(l)),
-                albedo: [albedo[0][l], albedo[1][l], albedo[2][l]],
-                confidence: conf[l],
-                inliers: (f.inliers[l] as usize).min(u16::MAX as usize) as u16,
-                iterations: iterations[l],
-            };
-        }
-    }
-    out
 }
 
 /// Finish sums for weights `w` (or all ones when `None`) and clamped grey (`ls`).
@@ -411,11 +423,11 @@ fn ls_tile<const FMA: bool>(
         let u = fit.unit();
         let rgb = [&t.rgb[0][r.clone()], &t.rgb[1][r.clone()], &t.rgb[2][r.clone()]];
         let f = finish_pass::<FMA>(d, g, rgb, None, true, u.n, u.rho_f32());
-        let res = results(&f, &u, &[0; L]);
+        let res = results(&f, &u);
         for l in 0..lanes {
             let p = blk * L + l;
             if want[p] {
-                out.put(slot0 + p, &res[l]);
+                res.put(out, slot0 + p, &u, l, 0);
             }
         }
     }
@@ -680,14 +692,14 @@ fn robust_tile<const FMA: bool>(
             clean[l] = (rms <= CLEAN_RMS * rhof) & (worst[l] <= CLEAN_MAX_SIGMA * sigma);
             mean[l] = (f64::from(gsum[l]) / wsum) as f32;
         }
-        let res = results(&f, &u, &[0; L]);
+        let res = results(&f, &u);
         for l in 0..lanes {
             let p = blk * L + l;
             if !want[p] {
                 continue;
             }
             if !u.ok[l] || clean[l] {
-                out.put(slot0 + p, &res[l]);
+                res.put(out, slot0 + p, &u, l, 0);
             } else {
                 pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], floor[l], cnt[l]);
             }
@@ -805,14 +817,10 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             finished |= p.ln.state[l] == Lane::Done;
         }
         if finished {
-            let mut iters = [0u8; L];
-            for l in 0..L {
-                iters[l] = p.ln.iterations[l].max(1);
-            }
-            let res = results(&f, &u, &iters);
+            let res = results(&f, &u);
             for l in 0..L {
                 if p.ln.state[l] == Lane::Done {
-                    out.put(p.ln.slot[l], &res[l]);
+                    res.put(out, p.ln.slot[l], &u, l, p.ln.iterations[l].max(1));
                     p.refill(t, l);
                 }
             }

@@ -47,11 +47,7 @@ impl RowOut<'_> {
     #[inline(always)]
     pub fn put(&mut self, col: usize, r: &PixelResult) {
         let Some(nv) = r.normal else { return };
-        self.put_solved(col, nv, r.albedo, r.confidence, r.inliers);
-        if r.iterations > 0 {
-            self.counts.reweighted += 1;
-            self.counts.iterations += usize::from(r.iterations);
-        }
+        self.put_solved(col, nv, r.albedo, r.confidence, r.inliers, r.iterations);
     }
 
     /// The pixels `l` of a block (starting at column `col`) where `keep[l]`, none of which
@@ -78,16 +74,28 @@ impl RowOut<'_> {
         self.counts.solved += solved;
     }
 
-    /// A solved pixel that needed no reweighting, from the lanes of a block: no
-    /// [`PixelResult`] to build and take apart.
+    /// A solved pixel from the lanes of a block: no [`PixelResult`] to build and take
+    /// apart. `iterations` > 0: it was reweighted.
     #[inline(always)]
-    pub fn put_solved(&mut self, col: usize, normal: [f32; 3], albedo: [f32; 3], confidence: f32, inliers: u16) {
+    pub fn put_solved(
+        &mut self,
+        col: usize,
+        normal: [f32; 3],
+        albedo: [f32; 3],
+        confidence: f32,
+        inliers: u16,
+        iterations: u8,
+    ) {
         self.normal[col] = normal;
         self.albedo[col] = albedo;
         self.mask[col] = true;
         self.conf[col] = confidence;
         self.inl[col] = inliers;
         self.counts.solved += 1;
+        if iterations > 0 {
+            self.counts.reweighted += 1;
+            self.counts.iterations += usize::from(iterations);
+        }
     }
 }
 
