@@ -79,24 +79,8 @@ impl LsLights {
         let mut sum = [0.0f64; 3];
         // (LᵀL)⁻¹ = PPᵀ for P = (LᵀL)⁻¹Lᵀ: the inverse that matches the rows given.
         for (d, p) in rows.dir.iter().zip(pinv) {
-            let [x, y, z] = *d;
-            m = [
-                m[0] + x * x,
-                m[1] + x * y,
-                m[2] + x * z,
-                m[3] + y * y,
-                m[4] + y * z,
-                m[5] + z * z,
-            ];
-            let [px, py, pz] = p.map(f64::from);
-            m_inv = [
-                m_inv[0] + px * px,
-                m_inv[1] + px * py,
-                m_inv[2] + px * pz,
-                m_inv[3] + py * py,
-                m_inv[4] + py * pz,
-                m_inv[5] + pz * pz,
-            ];
+            add_outer(&mut m, *d);
+            add_outer(&mut m_inv, p.map(f64::from));
             for a in 0..3 {
                 sum[a] += d[a];
             }
@@ -148,6 +132,14 @@ impl LsLights {
 
     pub fn is_empty(&self) -> bool {
         self.consts.is_empty()
+    }
+}
+
+/// `m += vvᵀ` for the packed upper triangle `m` (xx, xy, xz, yy, yz, zz).
+fn add_outer(m: &mut [f64; 6], v: [f64; 3]) {
+    let [x, y, z] = v;
+    for (e, p) in m.iter_mut().zip([x * x, x * y, x * z, y * y, y * z, z * z]) {
+        *e += p;
     }
 }
 
