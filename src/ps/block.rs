@@ -444,6 +444,8 @@ struct Pending {
     b: Vec3,
     mean: f32,
     floor: f32,
+    /// How many base samples it has (phase 1's count over the same test).
+    nbase: f32,
     redundant: bool,
 }
 
@@ -492,6 +494,7 @@ impl Packed {
                 b: [DZ; 3],
                 mean: Z,
                 floor: Z,
+                nbase: Z,
                 redundant: [false; L],
                 iterations: [0; L],
             },
@@ -514,6 +517,7 @@ impl Packed {
             b,
             mean,
             floor,
+            nbase,
             redundant: nbase as usize >= MIN_REDUNDANT,
         });
     }
@@ -565,6 +569,7 @@ impl Packed {
         }
         ln.mean[l] = q.mean;
         ln.floor[l] = q.floor;
+        ln.nbase[l] = q.nbase;
         ln.redundant[l] = q.redundant;
         ln.iterations[l] = 0;
         ln.state[l] = Lane::Start;
@@ -601,7 +606,11 @@ fn robust_tile<const FMA: bool>(
         let r = t.range(blk);
         // Pass 1: the first fit over every usable sample: the projection from the gather
         // where nothing is clipped (the common case), else the normal equations.
-        let all_usable = job.pinv.is_some() && (0..L).all(|l| !live[l] || t.nusable[blk][l] >= k as f32);
+        // Branch-free over the lanes (`&`, `|`), as the loops between the passes are.
+        let mut all_usable = job.pinv.is_some();
+        for l in 0..L {
+            all_usable &= !live[l] | (t.nusable[blk][l] >= k as f32);
+        }
         let projected = || Fit::from_f32(&t.proj[blk]);
         let floor = {
             let (sol, cnt) = if all_usable {
@@ -629,7 +638,10 @@ fn robust_tile<const FMA: bool>(
         // floor: the least stored grey is above the floor) the base fit is the
         // all-lights fit of pass 1, already in hand.
         let fl = F8(floor);
-        let kept_all = (0..L).all(|l| !live[l] || t.gmin[blk][l] > floor[l]);
+        let mut kept_all = true;
+        for l in 0..L {
+            kept_all &= !live[l] | (t.gmin[blk][l] > floor[l]);
+        }
         let (mut fit, cnt) = if all_usable && kept_all {
             (projected(), [k as f32; L])
         } else {
@@ -729,6 +741,8 @@ struct Lanes {
     mean: V,
     /// The shadow floor of phase 1: the base samples are those with a grey above it.
     floor: V,
+    /// Its number of base samples: the scale's count where the lane is not redundant.
+    nbase: V,
     redundant: [bool; L],
     iterations: [u8; L],
 }
@@ -771,7 +785,10 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         let u = fit.unit();
         let nvf = f8s(u.n);
         let bbf = f8s(fit.to_f32());
-        let (mut s0, mut s2) = (ZF, ZF);
+        // The scale's sums are over the base samples (or, for a redundant lane, the
+        // current inliers): their count is the lane's base count (or the inlier count
+        // below), so only the squares are summed.
+        let mut s2 = ZF;
         let mut num = [ZF; 3];
         let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
         let floor0 = F8(p.ln.floor);
@@ -787,7 +804,6 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
                 let r = gv - dot3::<FMA>(bbf, x, y, z);
                 let base = gv.gt_select(floor0, ONE, ZF);
                 let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), base);
-                s0 = s0 + sel;
                 s2 = (sel * r).mad::<FMA>(r, s2);
                 let s = dot3::<FMA>(nvf, x, y, z).max(ZF);
                 let ws = wj * s;
@@ -829,7 +845,8 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             continue;
         }
         // The Tukey constants of every lane (used by the iterating ones only).
-        let (s0, s2) = (s0.0, s2.0);
+        let s0 = red.gt_select(ZF, inl, F8(p.ln.nbase)).0;
+        let s2 = s2.0;
         let mut mv = [Z; 3];
         let mut inv_c = Z;
         let mut inv_s = Z;
