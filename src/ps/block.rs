@@ -25,12 +25,13 @@
 use super::gather_lanes::GatherLights;
 #[cfg(target_arch = "x86_64")]
 use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
+use super::irls_pass::{scale_pass, weight_pass, ScaleConsts, WeightConsts};
 use super::kernel::LUMA;
 use super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::lanes::{dot3, f8s, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
-use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Weights};
+use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Products, Weights};
 use super::pixel::{
     CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR,
     SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
@@ -60,7 +61,7 @@ pub struct LaneTile {
     near: bool,
     /// Shared lights' products for [`super::normal_eq::normal_eq_shared`] (empty for near
     /// lights).
-    outer: Vec<[f32; 9]>,
+    outer: Vec<Products>,
     /// Per block, from the gather (distant lights only): the pseudo-inverse projection
     /// of the grey samples, their maximum (ls) or the least stored grey (robust) and the
     /// count of usable samples.
@@ -468,7 +469,7 @@ pub struct Packed {
     rgb: [Vec<V>; 3],
     dir: [Vec<V>; 3],
     /// Shared lights' products for `normal_eq_shared` (empty for near lights).
-    outer: Vec<[f32; 9]>,
+    outer: Vec<Products>,
     w: Vec<V>,
     next: Vec<V>,
 }
@@ -767,8 +768,6 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         Some(_) => p.loaded < p.pending.len(),
         None => p.ln.state.iter().any(|&s| s != Lane::Idle),
     };
-    let half = F8::splat(0.5);
-    let (cone, min_sh) = (F8::splat(SPECULAR_CONE_COS), F8::splat(MIN_SHADING));
     while more(p) {
         // Pass A: scale sums for the iterating lanes, finish sums for the finished ones.
         let fit = Fit {
@@ -783,45 +782,26 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         }
         let fit = fit;
         let u = fit.unit();
-        let nvf = f8s(u.n);
-        let bbf = f8s(fit.to_f32());
         // The scale's sums are over the base samples (or, for a redundant lane, the
-        // current inliers): their count is the lane's base count (or the inlier count
-        // below), so only the squares are summed.
-        let mut s2 = ZF;
-        let mut num = [ZF; 3];
-        let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
-        let floor0 = F8(p.ln.floor);
-        {
+        // current inliers): their count is the lane's base count (or the inlier count),
+        // so only the squares are summed.
+        let consts = ScaleConsts {
+            b: fit.to_f32(),
+            n: u.n,
+            floor0: p.ln.floor,
+            redundant: red.0,
+        };
+        let sums = {
             let Packed { grey, dir, w, rgb, .. } = &*p;
-            let (grey, w) = (&grey[..k], &w[..k]);
-            let dir = [&dir[0][..k], &dir[1][..k], &dir[2][..k]];
-            let rgb = [&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]];
-            for j in 0..k {
-                let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
-                let gv = F8(grey[j]);
-                let wj = F8(w[j]);
-                let r = gv - dot3::<FMA>(bbf, x, y, z);
-                let base = gv.gt_select(floor0, ONE, ZF);
-                let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), base);
-                s2 = (sel * r).mad::<FMA>(r, s2);
-                let s = dot3::<FMA>(nvf, x, y, z).max(ZF);
-                let ws = wj * s;
-                num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
-                num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
-                num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
-                den = ws.mad::<FMA>(s, den);
-                wsum = wsum + wj;
-                res2 = (wj * r).mad::<FMA>(r, res2);
-                inl = inl + wj.gt_select(half, ONE, ZF);
-            }
-        }
+            let dir = [&dir[0][..], &dir[1][..], &dir[2][..]];
+            scale_pass::<FMA>(dir, &grey[..k], w, [&rgb[0][..], &rgb[1][..], &rgb[2][..]], &consts)
+        };
         let f = Finish {
-            num: vs(num),
-            den: den.0,
-            wsum: wsum.0,
-            res2: res2.0,
-            inliers: inl.0,
+            num: sums.num,
+            den: sums.den,
+            wsum: sums.wsum,
+            res2: sums.res2,
+            inliers: sums.inliers,
         };
         // An iterating lane without a normal stops with what it has; finished lanes are
         // written out and take the next queued pixel.
@@ -845,8 +825,8 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             continue;
         }
         // The Tukey constants of every lane (used by the iterating ones only).
-        let s0 = red.gt_select(ZF, inl, F8(p.ln.nbase)).0;
-        let s2 = s2.0;
+        let s0 = red.gt_select(ZF, F8(sums.inliers), F8(p.ln.nbase)).0;
+        let s2 = sums.s2;
         let mut mv = [Z; 3];
         let mut inv_c = Z;
         let mut inv_s = Z;
@@ -871,43 +851,34 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             start[l] = if p.ln.state[l] == Lane::Start { 1.0 } else { 0.0 };
         }
         // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
-        // unchanged otherwise) and their normal equations.
-        let (nv, mv) = (nvf, f8s(mv));
-        let (inv_c, inv_s, floor, tukey, start) = (F8(inv_c), F8(inv_s), F8(floor), F8(tukey), F8(start));
-        let meanv = F8(p.ln.mean);
-        let floor0 = F8(p.ln.floor);
+        // unchanged otherwise), then their normal equations in a pass of their own: in
+        // one loop the ten sums and the seventeen constants outnumber the sixteen AVX2
+        // registers, and sums that live in memory make every light wait on the last.
         // Refilled lanes start from their base fit.
-        let mut bbf = [ZF; 3];
+        let mut bbf = [Z; 3];
         for a in 0..3 {
             for l in 0..L {
-                bbf[a].0[l] = p.ln.b[a][l] as f32;
+                bbf[a][l] = p.ln.b[a][l] as f32;
             }
         }
+        let consts = WeightConsts {
+            n: u.n,
+            mirror: mv,
+            b: bbf,
+            floor0: p.ln.floor,
+            floor,
+            inv_c,
+            inv_s,
+            mean: p.ln.mean,
+            tukey,
+            start,
+            cone: SPECULAR_CONE_COS,
+            min_shading: MIN_SHADING,
+        };
         {
             let Packed { grey, dir, w, next, .. } = &mut *p;
-            let (grey, w) = (&grey[..k], &w[..k]);
-            let dir = [&dir[0][..k], &dir[1][..k], &dir[2][..k]];
-            // The weights first, then their normal equations in a pass of their own: in
-            // one loop the ten sums and the seventeen constants outnumber the sixteen AVX2
-            // registers, and sums that live in memory make every light wait on the last.
-            for j in 0..k {
-                let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
-                let shading = dot3::<FMA>(nv, x, y, z);
-                let cos_m = dot3::<FMA>(mv, x, y, z);
-                let gv = F8(grey[j]);
-                let bw = gv.gt_select(floor0, ONE, ZF);
-                let r = gv - dot3::<FMA>(bbf, x, y, z);
-                // The tighter cut only for a positive residual inside the specular cone.
-                let ic = r.gt_select(ZF, cos_m.gt_select(cone, inv_s, inv_c), inv_c);
-                let u = r * ic;
-                let tt = (ONE - u * u).max(ZF);
-                // Kept: unshadowed base sample, facing the light, above the floor.
-                let keep = bw.gt_select(ZF, shading.ge_select(min_sh, gv.gt_select(floor, ONE, ZF), ZF), ZF);
-                let wt = keep * tt * tt;
-                let dark = gv.gt_select(meanv, ZF, bw);
-                let wv = tukey.gt_select(ZF, wt, start.gt_select(ZF, dark, F8(w[j])));
-                next[j] = wv.0;
-            }
+            let dir = [&dir[0][..], &dir[1][..], &dir[2][..]];
+            weight_pass::<FMA>(dir, &grey[..k], w, next, &consts);
         }
         let d = [&p.dir[0][..], &p.dir[1][..], &p.dir[2][..]];
         let (a, bv, cnt) = normal_eq_any::<FMA>(&p.outer, d, &p.grey, Weights::Plane(&p.next));

@@ -18,6 +18,8 @@ use crate::stack::Stack;
 #[derive(Debug, Clone)]
 pub struct GatherLights<'a> {
     pub data: Vec<&'a [u16]>,
+    /// The length of the shortest of `data` (see [`super::lanes::check_block`]).
+    pub shortest: usize,
     /// `1/e_c` (3), `LUMA_c/e_c` (3) and the pseudo-inverse row (3; zero without one).
     pub consts: Vec<[Splat; 9]>,
     /// Every frame has three channels (the case [`gather_block_avx2`] handles).
@@ -26,11 +28,12 @@ pub struct GatherLights<'a> {
 
 impl<'a> GatherLights<'a> {
     pub fn new(stack: &'a Stack, rows: &LightRows, pinv: Option<&[[f32; 3]]>) -> Self {
-        let data = rows
+        let data: Vec<&[u16]> = rows
             .frame
             .iter()
             .map(|&f| stack.frames[f].image.data.as_slice())
             .collect();
+        let shortest = super::lanes::shortest(&data);
         let rgb = rows.frame.iter().all(|&f| stack.frames[f].image.channels == 3);
         let consts = rows
             .inv_rgb
@@ -52,7 +55,12 @@ impl<'a> GatherLights<'a> {
                 .map(Splat::new)
             })
             .collect();
-        Self { data, consts, rgb }
+        Self {
+            data,
+            shortest,
+            consts,
+            rgb,
+        }
     }
 }
 
@@ -85,7 +93,7 @@ macro_rules! gather_block {
         #[target_feature(enable = $features)]
         #[inline(never)]
         pub fn $name(gl: &GatherLights<'_>, at: usize, ahead: usize, clip: f32, out: BlockPlanes<'_>) -> BlockSums {
-            use super::lanes::{from_lanes, lanes_of, prefetch, rgb_avx2, rgb_block, to_lanes, NO_BLOCK};
+            use super::lanes::{check_block, from_lanes, lanes_of, prefetch, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
@@ -97,13 +105,15 @@ macro_rules! gather_block {
                 grey,
                 rgb: [rr, gg, bb],
             } = out;
+            check_block(at, gl.shortest);
             let planes = grey.iter_mut().zip(rr.iter_mut()).zip(gg.iter_mut()).zip(bb.iter_mut());
             for ((s, c), (((grey, r), g), b)) in gl.data.iter().zip(&gl.consts).zip(planes) {
                 prefetch(s, at + ahead);
-                // No call may sit in this loop, not even a cold panic: a call clobbers
-                // every vector register. Nor a second path through it (see
-                // `lanes::NO_BLOCK`). The caller has checked that the block is there.
-                let block = rgb_block(s, at).unwrap_or(&NO_BLOCK);
+                // No call may sit in this loop, not even a cold panic (see
+                // `lanes::rgb_block_unchecked`).
+                // SAFETY: the block ends within the shortest frame (checked above).
+                #[allow(unsafe_code)]
+                let block = unsafe { rgb_block_unchecked(s, at) };
                 let [xr, xg, xb] = rgb_avx2(block);
                 macro_rules! k {
                     ($i:literal) => {

@@ -162,17 +162,46 @@ pub fn mad<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
     }
 }
 
-/// What the explicit-vector loops read for a block past the end of a row segment, which
-/// their callers rule out. A select on this, not a `continue`: a second path through a
-/// loop over the lights makes the register allocator shuffle every accumulator from
-/// register to register on each light (a fifth more instructions in `ls`).
-pub static NO_BLOCK: [u16; 3 * L] = [0; 3 * L];
-
 /// The 24 interleaved RGB samples of the block of eight pixels that starts at sample
-/// `at`, or `None` past the end (the explicit-vector kernels' one bounds check).
+/// `at`, or `None` past the end.
 #[inline(always)]
 pub fn rgb_block(s: &[u16], at: usize) -> Option<&[u16; 3 * L]> {
     s.get(at..at + 3 * L).and_then(|b| b.try_into().ok())
+}
+
+/// [`rgb_block`] with no check, for the explicit-vector loops over every light's frame:
+/// they check the block once against the shortest frame ([`shortest`]) before the loop.
+/// A check per light was an eighth of the gather's instructions, and a panic inside the
+/// loop, cold or not, is a call that clobbers every vector register (and a second path
+/// through the loop, e.g. a `continue` past the end, made the register allocator move
+/// every accumulator from register to register on each light: a fifth more
+/// instructions in `ls`).
+///
+/// # Safety
+/// `at + 3 * L <= s.len()`.
+#[inline(always)]
+#[allow(unsafe_code)]
+pub unsafe fn rgb_block_unchecked(s: &[u16], at: usize) -> &[u16; 3 * L] {
+    debug_assert!(at + 3 * L <= s.len());
+    // SAFETY: the caller guarantees that the 24 samples from `at` are in `s`, and
+    // `[u16; 24]` has the alignment of `u16`.
+    unsafe { &*s.as_ptr().add(at).cast::<[u16; 3 * L]>() }
+}
+
+/// The length of the shortest of `frames` (0 for none): a block that ends within it is in
+/// every one of them.
+pub fn shortest(frames: &[&[u16]]) -> usize {
+    frames.iter().map(|f| f.len()).min().unwrap_or(0)
+}
+
+/// Panics unless the block of 24 samples at `at` ends within `shortest`: the one check
+/// of an explicit-vector loop over the lights, made before the loop.
+#[inline(always)]
+pub fn check_block(at: usize, shortest: usize) {
+    assert!(
+        at.checked_add(3 * L).is_some_and(|end| end <= shortest),
+        "block at sample {at} is past the end of a frame ({shortest} samples)"
+    );
 }
 
 /// Eight pixels of one frame as three lanes of f32 samples (R, G, B): `src` holds the

@@ -236,8 +236,8 @@ macro_rules! block_sums {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        fn $name(srcs: &[(&[u16], usize)], consts: &[[Splat; NC]], p0: usize) -> Sums {
-            use super::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes, NO_BLOCK};
+        fn $name(srcs: &[(&[u16], usize)], shortest: usize, consts: &[[Splat; NC]], p0: usize) -> Sums {
+            use super::lanes::{check_block, from_lanes, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
@@ -245,12 +245,14 @@ macro_rules! block_sums {
             let (mut rx, mut ry, mut rz) = (z, z, z);
             let (mut gx, mut gy, mut gz) = (z, z, z);
             let (mut bx, mut by, mut bz) = (z, z, z);
+            check_block(p0 * 3, shortest);
             for (&(s, _), c) in srcs.iter().zip(consts) {
                 prefetch(s, (p0 + PREFETCH_PX) * 3);
-                // No call may sit in this loop, not even a cold panic: a call clobbers
-                // every vector register. Nor a second path through it (see
-                // `lanes::NO_BLOCK`). The caller has checked that the block is there.
-                let block = rgb_block(s, p0 * 3).unwrap_or(&NO_BLOCK);
+                // No call may sit in this loop, not even a cold panic (see
+                // `lanes::rgb_block_unchecked`).
+                // SAFETY: the block ends within the shortest frame (checked above).
+                #[allow(unsafe_code)]
+                let block = unsafe { rgb_block_unchecked(s, p0 * 3) };
                 let [xr, xg, xb] = rgb_avx2(block);
                 macro_rules! k {
                     ($i:literal) => {
@@ -371,6 +373,7 @@ pub fn solve<const FMA: bool>(
         })
         .collect();
     let rgb = srcs.iter().all(|&(_, ch)| ch == 3);
+    let shortest = srcs.iter().map(|&(s, _)| s.len()).min().unwrap_or(0);
     #[cfg(target_arch = "x86_64")]
     let avx512 = FMA && super::lanes::avx512_available();
     for p0 in (0..n).step_by(L) {
@@ -387,9 +390,9 @@ pub fn solve<const FMA: bool>(
                 #[allow(unsafe_code)]
                 unsafe {
                     if avx512 {
-                        sums_avx512(&srcs, &ll.consts, p0)
+                        sums_avx512(&srcs, shortest, &ll.consts, p0)
                     } else {
-                        sums_avx2(&srcs, &ll.consts, p0)
+                        sums_avx2(&srcs, shortest, &ll.consts, p0)
                     }
                 }
             }

@@ -14,6 +14,7 @@ pub mod edge_eval;
 pub mod edges;
 pub mod gather_lanes;
 pub mod integrate;
+pub mod irls_pass;
 pub mod kernel;
 pub mod lane_fit;
 pub mod lanes;

@@ -2,7 +2,7 @@
 //! and the count of w > 0, per lane. Every fit of the robust solver and the IRLS
 //! rounds are one of these, so they are a large part of its time.
 
-use super::lanes::{vs, F8, ONE, V, ZF};
+use super::lanes::{vs, Splat, F8, ONE, V, ZF};
 use super::lights::LightRows;
 
 /// The packed sums: a (xx, xy, xz, yy, yz, zz), b, count.
@@ -43,13 +43,18 @@ pub fn normal_eq<const FMA: bool>(d: [&[V]; 3], g: &[V], w: Weights<'_>) -> Sums
     acc.out()
 }
 
-/// Per shared light: the upper triangle of l·lᵀ (xx, xy, xz, yy, yz, zz), then l.
-pub fn outer_products(rows: &LightRows) -> Vec<[f32; 9]> {
+/// One shared light's products: the upper triangle of l·lᵀ (xx, xy, xz, yy, yz, zz),
+/// then l, each in all lanes, so that every multiply-add of [`normal_eq_shared`] takes
+/// its constant straight from memory (a broadcast per product was a third of the loop).
+pub type Products = [Splat; 9];
+
+/// Per shared light, its [`Products`].
+pub fn outer_products(rows: &LightRows) -> Vec<Products> {
     rows.dir
         .iter()
         .map(|d| {
             let [x, y, z] = d.map(|v| v as f32);
-            [x * x, x * y, x * z, y * y, y * z, z * z, x, y, z]
+            [x * x, x * y, x * z, y * y, y * z, z * z, x, y, z].map(Splat::new)
         })
         .collect()
 }
@@ -59,7 +64,7 @@ pub fn outer_products(rows: &LightRows) -> Vec<[f32; 9]> {
 /// registers. Forming w·x, w·y and w·z per light instead needs eighteen, and sums that
 /// spill to memory make every light wait for the previous one's store.
 #[inline(always)]
-pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: Weights<'_>) -> Sums {
+pub fn normal_eq_shared<const FMA: bool>(outer: &[Products], g: &[V], w: Weights<'_>) -> Sums {
     #[cfg(target_arch = "x86_64")]
     if FMA {
         // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2` and
@@ -79,10 +84,10 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: Weights
         let w = w.at(j, F8(g));
         let wg = w * F8(g);
         for i in 0..6 {
-            a[i] = F8::splat(c[i]).mad::<FMA>(w, a[i]);
+            a[i] = F8(c[i].0).mad::<FMA>(w, a[i]);
         }
         for i in 0..3 {
-            b[i] = F8::splat(c[6 + i]).mad::<FMA>(wg, b[i]);
+            b[i] = F8(c[6 + i].0).mad::<FMA>(wg, b[i]);
         }
         cnt = cnt + w.gt_select(ZF, ONE, ZF);
     }
@@ -92,7 +97,7 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[[f32; 9]], g: &[V], w: Weights
 /// [`normal_eq_shared`] where the lights are shared (`outer` not empty), else
 /// [`normal_eq`] on the per-lane directions `d`.
 #[inline(always)]
-pub fn normal_eq_any<const FMA: bool>(outer: &[[f32; 9]], d: [&[V]; 3], g: &[V], w: Weights<'_>) -> Sums {
+pub fn normal_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V], w: Weights<'_>) -> Sums {
     if outer.is_empty() {
         normal_eq::<FMA>(d, g, w)
     } else {
@@ -143,7 +148,7 @@ impl NormalEq {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn shared_avx2<const ABOVE: bool>(outer: &[[f32; 9]], g: &[V], w: &[V], thr: V) -> Sums {
+fn shared_avx2<const ABOVE: bool>(outer: &[Products], g: &[V], w: &[V], thr: V) -> Sums {
     use super::lanes::{from_lanes, lanes_of, to_lanes};
     use std::arch::x86_64::*;
     let z = _mm256_setzero_ps();
@@ -160,7 +165,7 @@ fn shared_avx2<const ABOVE: bool>(outer: &[[f32; 9]], g: &[V], w: &[V], thr: V) 
         let wg = _mm256_mul_ps(w, from_lanes(g));
         macro_rules! k {
             ($i:literal) => {
-                _mm256_set1_ps(c[$i])
+                from_lanes(c[$i].0)
             };
         }
         xx = _mm256_fmadd_ps(k!(0), w, xx);
@@ -172,7 +177,12 @@ fn shared_avx2<const ABOVE: bool>(outer: &[[f32; 9]], g: &[V], w: &[V], thr: V) 
         bx = _mm256_fmadd_ps(k!(6), wg, bx);
         by = _mm256_fmadd_ps(k!(7), wg, by);
         bz = _mm256_fmadd_ps(k!(8), wg, bz);
-        cnt = _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one));
+        // Threshold weights are already 0 or 1: they are their own count.
+        cnt = if ABOVE {
+            _mm256_add_ps(cnt, w)
+        } else {
+            _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one))
+        };
     }
     (
         lanes_of([xx, xy, xz, yy, yz, zz]),

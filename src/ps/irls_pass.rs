@@ -1,0 +1,256 @@
+//! The robust solver's two IRLS passes over the lights: (A) the residual scale and the
+//! finish sums, (B) the new weights. Each is written twice: on the lane type (the
+//! portable build) and in explicit AVX2 vectors (the AVX2 builds).
+//!
+//! Written on the lane type only, the compiler kept each pass's eight accumulators and eleven
+//! constants in the sixteen registers by moving the accumulators from register to
+//! register on every light (about ten moves per light), reloaded constants it had
+//! spilled, and checked the bounds of pass B's output on every light: 48 and 51
+//! instructions per light and block of eight lanes. Here the constants are read from
+//! memory as operands and the accumulators are named registers. The arithmetic is the
+//! lane-type passes' of [`super::block`], operation for operation, so the normals are
+//! bit-identical (`block::tests::lanes_match_the_per_pixel_reference` and
+//! `tests/ps_bars.rs::every_kernel_build_gives_the_same_normals` hold them to the
+//! portable build).
+
+use super::lanes::{dot3, f8s, vs, F8, ONE, V, ZF};
+
+/// Pass A's per-lane constants for one round.
+#[derive(Debug, Clone, Copy)]
+pub struct ScaleConsts {
+    /// The current scaled normal.
+    pub b: [V; 3],
+    /// Its unit normal.
+    pub n: [V; 3],
+    /// The shadow floor of phase 1 (the base samples are above it).
+    pub floor0: V,
+    /// 1 where the lane's scale is over its current inliers, 0 over its base samples.
+    pub redundant: V,
+}
+
+/// Pass A's sums, per lane: Σ sel·r² (the scale), then the finish sums with the current
+/// weights: Σ w·s·x_c, Σ w·s², Σ w, Σ w·r² and the inliers (w > ½).
+#[derive(Debug, Clone, Copy)]
+pub struct ScaleSums {
+    pub s2: V,
+    pub num: [V; 3],
+    pub den: V,
+    pub wsum: V,
+    pub res2: V,
+    pub inliers: V,
+}
+
+/// Pass B's per-lane constants for one round.
+#[derive(Debug, Clone, Copy)]
+pub struct WeightConsts {
+    /// The unit normal, the mirror direction of the view about it and the scaled normal.
+    pub n: [V; 3],
+    pub mirror: [V; 3],
+    pub b: [V; 3],
+    /// Phase 1's shadow floor, and this round's (a fraction of the current albedo).
+    pub floor0: V,
+    pub floor: V,
+    /// 1/(c·σ) outside the specular cone and 1/(c_spec·σ) inside it.
+    pub inv_c: V,
+    pub inv_s: V,
+    /// The darker-half threshold (mean base grey).
+    pub mean: V,
+    /// 1 for a lane that reweights (Tukey), 1 for one that starts (darker half); a lane
+    /// with neither keeps its weights.
+    pub tukey: V,
+    pub start: V,
+    /// The specular cone's cosine and the least shading of a kept sample.
+    pub cone: f32,
+    pub min_shading: f32,
+}
+
+/// Pass A over `k` lights: `dir`, `grey`, `w` and `rgb` hold `k` vectors each.
+#[inline(always)]
+pub fn scale_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], rgb: [&[V]; 3], c: &ScaleConsts) -> ScaleSums {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2` and
+        // `block::run_avx512`, which run after a run-time AVX2 + FMA check.
+        #[allow(unsafe_code)]
+        return unsafe { scale_pass_avx2(dir, grey, w, rgb, c) };
+    }
+    let k = grey.len();
+    let (w, dir) = (&w[..k], [&dir[0][..k], &dir[1][..k], &dir[2][..k]]);
+    let rgb = [&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]];
+    let (bbf, nvf) = (f8s(c.b), f8s(c.n));
+    let (floor0, red, half) = (F8(c.floor0), F8(c.redundant), F8::splat(0.5));
+    let mut s2 = ZF;
+    let mut num = [ZF; 3];
+    let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
+    for j in 0..k {
+        let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
+        let gv = F8(grey[j]);
+        let wj = F8(w[j]);
+        let r = gv - dot3::<FMA>(bbf, x, y, z);
+        let base = gv.gt_select(floor0, ONE, ZF);
+        let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), base);
+        s2 = (sel * r).mad::<FMA>(r, s2);
+        let s = dot3::<FMA>(nvf, x, y, z).max(ZF);
+        let ws = wj * s;
+        num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
+        num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
+        num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
+        den = ws.mad::<FMA>(s, den);
+        wsum = wsum + wj;
+        res2 = (wj * r).mad::<FMA>(r, res2);
+        inl = inl + wj.gt_select(half, ONE, ZF);
+    }
+    ScaleSums {
+        s2: s2.0,
+        num: vs(num),
+        den: den.0,
+        wsum: wsum.0,
+        res2: res2.0,
+        inliers: inl.0,
+    }
+}
+
+/// [`scale_pass`] in explicit AVX2 vectors.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+pub fn scale_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], rgb: [&[V]; 3], c: &ScaleConsts) -> ScaleSums {
+    use super::lanes::{from_lanes, lanes_of, to_lanes};
+    use std::arch::x86_64::*;
+    let k = grey.len();
+    let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
+    let (w, rr, gg, bb) = (&w[..k], &rgb[0][..k], &rgb[1][..k], &rgb[2][..k]);
+    let z = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let half = _mm256_set1_ps(0.5);
+    let red = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.redundant), z);
+    let (b0, b1, b2) = (from_lanes(c.b[0]), from_lanes(c.b[1]), from_lanes(c.b[2]));
+    let (n0, n1, n2) = (from_lanes(c.n[0]), from_lanes(c.n[1]), from_lanes(c.n[2]));
+    let floor0 = from_lanes(c.floor0);
+    let (mut s2, mut num0, mut num1, mut num2) = (z, z, z, z);
+    let (mut den, mut wsum, mut res2, mut inl) = (z, z, z, z);
+    for j in 0..k {
+        let (x, y, zz) = (from_lanes(xs[j]), from_lanes(ys[j]), from_lanes(zs[j]));
+        let g = from_lanes(grey[j]);
+        let wj = from_lanes(w[j]);
+        let r = _mm256_sub_ps(g, _mm256_fmadd_ps(b2, zz, _mm256_fmadd_ps(b1, y, _mm256_mul_ps(b0, x))));
+        let base = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, floor0), one);
+        let inlier = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(wj, half), one);
+        let sel = _mm256_blendv_ps(base, inlier, red);
+        s2 = _mm256_fmadd_ps(_mm256_mul_ps(sel, r), r, s2);
+        let dot = _mm256_fmadd_ps(n2, zz, _mm256_fmadd_ps(n1, y, _mm256_mul_ps(n0, x)));
+        let s = _mm256_max_ps(dot, z);
+        let ws = _mm256_mul_ps(wj, s);
+        num0 = _mm256_fmadd_ps(ws, from_lanes(rr[j]), num0);
+        num1 = _mm256_fmadd_ps(ws, from_lanes(gg[j]), num1);
+        num2 = _mm256_fmadd_ps(ws, from_lanes(bb[j]), num2);
+        den = _mm256_fmadd_ps(ws, s, den);
+        wsum = _mm256_add_ps(wsum, wj);
+        res2 = _mm256_fmadd_ps(_mm256_mul_ps(wj, r), r, res2);
+        inl = _mm256_add_ps(inl, inlier);
+    }
+    ScaleSums {
+        s2: to_lanes(s2),
+        num: lanes_of([num0, num1, num2]),
+        den: to_lanes(den),
+        wsum: to_lanes(wsum),
+        res2: to_lanes(res2),
+        inliers: to_lanes(inl),
+    }
+}
+
+/// Pass B over `k` lights: the new weights into `next` (`k` vectors, as `dir`, `grey`
+/// and `w`): Tukey for the reweighting lanes, the darker half for the starting ones, the
+/// old weights for the rest.
+#[inline(always)]
+pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: as in `scale_pass`.
+        #[allow(unsafe_code)]
+        return unsafe { weight_pass_avx2(dir, grey, w, next, c) };
+    }
+    let k = grey.len();
+    let (w, dir) = (&w[..k], [&dir[0][..k], &dir[1][..k], &dir[2][..k]]);
+    let (nv, mv, bbf) = (f8s(c.n), f8s(c.mirror), f8s(c.b));
+    let (floor0, floor, meanv) = (F8(c.floor0), F8(c.floor), F8(c.mean));
+    let (inv_c, inv_s, tukey, start) = (F8(c.inv_c), F8(c.inv_s), F8(c.tukey), F8(c.start));
+    let (cone, min_sh) = (F8::splat(c.cone), F8::splat(c.min_shading));
+    for j in 0..k {
+        let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
+        let shading = dot3::<FMA>(nv, x, y, z);
+        let cos_m = dot3::<FMA>(mv, x, y, z);
+        let gv = F8(grey[j]);
+        let bw = gv.gt_select(floor0, ONE, ZF);
+        let r = gv - dot3::<FMA>(bbf, x, y, z);
+        // The tighter cut only for a positive residual inside the specular cone.
+        let ic = r.gt_select(ZF, cos_m.gt_select(cone, inv_s, inv_c), inv_c);
+        let u = r * ic;
+        let tt = (ONE - u * u).max(ZF);
+        // Kept: unshadowed base sample, facing the light, above the floor.
+        let keep = bw.gt_select(ZF, shading.ge_select(min_sh, gv.gt_select(floor, ONE, ZF), ZF), ZF);
+        let wt = keep * tt * tt;
+        let dark = gv.gt_select(meanv, ZF, bw);
+        let wv = tukey.gt_select(ZF, wt, start.gt_select(ZF, dark, F8(w[j])));
+        next[j] = wv.0;
+    }
+}
+
+/// [`weight_pass`] in explicit AVX2 vectors.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) {
+    use super::lanes::{from_lanes, to_lanes};
+    use std::arch::x86_64::*;
+    let k = grey.len();
+    let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
+    let (w, next) = (&w[..k], &mut next[..k]);
+    let z = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let cone = _mm256_set1_ps(c.cone);
+    let min_sh = _mm256_set1_ps(c.min_shading);
+    let tukey = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.tukey), z);
+    let start = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.start), z);
+    let (n0, n1, n2) = (from_lanes(c.n[0]), from_lanes(c.n[1]), from_lanes(c.n[2]));
+    let (m0, m1, m2) = (
+        from_lanes(c.mirror[0]),
+        from_lanes(c.mirror[1]),
+        from_lanes(c.mirror[2]),
+    );
+    let (b0, b1, b2) = (from_lanes(c.b[0]), from_lanes(c.b[1]), from_lanes(c.b[2]));
+    let (floor0, floor) = (from_lanes(c.floor0), from_lanes(c.floor));
+    let (inv_c, inv_s, mean) = (from_lanes(c.inv_c), from_lanes(c.inv_s), from_lanes(c.mean));
+    for j in 0..k {
+        let (x, y, zz) = (from_lanes(xs[j]), from_lanes(ys[j]), from_lanes(zs[j]));
+        let g = from_lanes(grey[j]);
+        let shading = _mm256_fmadd_ps(n2, zz, _mm256_fmadd_ps(n1, y, _mm256_mul_ps(n0, x)));
+        let cos_m = _mm256_fmadd_ps(m2, zz, _mm256_fmadd_ps(m1, y, _mm256_mul_ps(m0, x)));
+        let above0 = _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor0);
+        let bw = _mm256_and_ps(above0, one);
+        let r = _mm256_sub_ps(g, _mm256_fmadd_ps(b2, zz, _mm256_fmadd_ps(b1, y, _mm256_mul_ps(b0, x))));
+        // The tighter cut only for a positive residual inside the specular cone.
+        let specular = _mm256_and_ps(
+            _mm256_cmp_ps::<_CMP_GT_OQ>(r, z),
+            _mm256_cmp_ps::<_CMP_GT_OQ>(cos_m, cone),
+        );
+        let u = _mm256_mul_ps(r, _mm256_blendv_ps(inv_c, inv_s, specular));
+        let tt = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(u, u)), z);
+        // Kept: unshadowed base sample, facing the light, above the floor. The weight is
+        // 0 or tt² (the lane type's keep·tt·tt with keep 0 or 1).
+        let keep = _mm256_and_ps(
+            _mm256_and_ps(above0, _mm256_cmp_ps::<_CMP_GE_OQ>(shading, min_sh)),
+            _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor),
+        );
+        let wt = _mm256_and_ps(keep, _mm256_mul_ps(tt, tt));
+        let dark = _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, mean), bw);
+        let kept = _mm256_blendv_ps(from_lanes(w[j]), dark, start);
+        next[j] = to_lanes(_mm256_blendv_ps(kept, wt, tukey));
+    }
+}
