@@ -25,13 +25,13 @@
 use super::gather_lanes::GatherLights;
 #[cfg(target_arch = "x86_64")]
 use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
-use super::irls_pass::{scale_pass, weight_pass, ScaleConsts, WeightConsts};
 use super::kernel::LUMA;
 use super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::lanes::{dot3, f8s, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Products, Weights};
+use super::passes::{base_pass, scale_pass, weight_pass, BaseConsts, ScaleConsts, WeightConsts};
 use super::pixel::{
     CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR,
     SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
@@ -268,27 +268,30 @@ pub(super) struct Finish {
 }
 
 /// Every lane's result from its finish sums: the albedo per channel, the confidence and the
-/// inlier count, lane-wise (as [`super::pixel`]'s `finish`; masked where the lane has no
-/// normal), with one iteration count per lane.
+/// inlier count, lane-wise (as [`super::pixel`]'s `finish`, in f32 vectors instead of f64
+/// per lane: that was 166 instructions per block; masked where the lane has no normal).
 #[inline(always)]
 fn results(f: &Finish, u: &Unit) -> Results {
+    let den = F8(f.den);
+    let inliers = F8(f.inliers);
+    let rho = F8(u.rho_f32()).max(F8::splat(1e-9));
+    let rel_rms = (F8(f.res2) / F8(f.wsum).max(F8::splat(1e-12))).sqrt() / rho;
+    let coverage = (inliers / F8::splat(6.0)).min(ONE);
+    let conf = (ONE - rel_rms / F8::splat(0.2)).max(ZF).min(ONE) * coverage;
     let mut r = Results {
         good: [false; L],
         albedo: [Z; 3],
-        conf: Z,
+        conf: conf.0,
         inliers: [0; L],
     };
+    for c in 0..3 {
+        r.albedo[c] = (F8(f.num[c]) / den).max(ZF).0;
+    }
+    let big = F8::splat(f32::from(u16::MAX));
+    let inl = inliers.min(big).0;
     for l in 0..L {
-        let den = f64::from(f.den[l]);
-        r.good[l] = u.ok[l] & (f.inliers[l] >= 3.0) & (den > 1e-12);
-        let rho = u.rho[l].max(1e-9);
-        let rel_rms = (f64::from(f.res2[l]) / f64::from(f.wsum[l]).max(1e-12)).sqrt() / rho;
-        let coverage = (f64::from(f.inliers[l]) / 6.0).min(1.0);
-        r.conf[l] = ((1.0 - rel_rms / 0.2).clamp(0.0, 1.0) * coverage) as f32;
-        for c in 0..3 {
-            r.albedo[c][l] = (f64::from(f.num[c][l]) / den).max(0.0) as f32;
-        }
-        r.inliers[l] = f.inliers[l].min(f32::from(u16::MAX)) as u16;
+        r.good[l] = u.ok[l] & (f.inliers[l] >= 3.0) & (f.den[l] > 1e-12);
+        r.inliers[l] = inl[l] as u16;
     }
     r
 }
@@ -638,7 +641,6 @@ fn robust_tile<const FMA: bool>(
         // Where every live lane keeps every sample (nothing clipped, nothing under the
         // floor: the least stored grey is above the floor) the base fit is the
         // all-lights fit of pass 1, already in hand.
-        let fl = F8(floor);
         let mut kept_all = true;
         for l in 0..L {
             kept_all &= !live[l] | (t.gmin[blk][l] > floor[l]);
@@ -664,37 +666,23 @@ fn robust_tile<const FMA: bool>(
             &t.rgb[1][r.clone()][..k],
             &t.rgb[2][r.clone()][..k],
         ];
-        let nv = f8s(u.n);
-        let rv = F8(u.rho_f32());
-        let mut num = [ZF; 3];
         // The base weights are pass 2's (`g > floor`, or every sample where every one is
-        // kept), so their sum is its count: no accumulator for it.
-        let (mut den, mut res2, mut worst_v, mut gs) = (ZF, ZF, ZF, ZF);
-        for j in 0..k {
-            let gv = F8(g[j]);
-            let wj = gv.gt_select(fl, ONE, ZF);
-            let dot = dot3::<FMA>(nv, F8(d[0][j]), F8(d[1][j]), F8(d[2][j]));
-            let s = dot.max(ZF);
-            let rr = gv - rv * dot;
-            let ws = wj * s;
-            num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
-            num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
-            num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
-            den = ws.mad::<FMA>(s, den);
-            res2 = (wj * rr).mad::<FMA>(rr, res2);
-            worst_v = worst_v.max(rr.abs() * wj);
-            gs = wj.mad::<FMA>(gv, gs);
-        }
-        // Base weights are 0/1, so the inliers are their sum too.
+        // kept), so their sum is its count, and the inliers are that count too.
+        let consts = BaseConsts {
+            n: u.n,
+            rho: u.rho_f32(),
+            floor,
+        };
+        let sums = base_pass::<FMA>(d, g, rgb, &consts);
         let f = Finish {
-            num: vs(num),
-            den: den.0,
+            num: sums.num,
+            den: sums.den,
             wsum: cnt,
-            res2: res2.0,
+            res2: sums.res2,
             inliers: cnt,
         };
-        let worst = worst_v.0;
-        let gsum = gs.0;
+        let worst = sums.worst;
+        let gsum = sums.gsum;
         let mut clean = [false; L];
         let mut mean = Z;
         for l in 0..L {
@@ -706,17 +694,24 @@ fn robust_tile<const FMA: bool>(
             mean[l] = (f64::from(gsum[l]) / wsum) as f32;
         }
         let res = results(&f, &u);
+        // The finished lanes in one store per block; the others wait for an IRLS lane.
+        let mut keep = [false; L];
         for l in 0..lanes {
             let p = blk * L + l;
-            if !want[p] {
-                continue;
-            }
-            if !u.ok[l] || clean[l] {
-                res.put(out, slot0 + p, &u, l, 0);
-            } else {
+            let done = !u.ok[l] | clean[l];
+            keep[l] = want[p] & done & res.good[l];
+            if want[p] & !done {
                 pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], floor[l], cnt[l]);
             }
         }
+        out.put_block(
+            slot0 + blk * L,
+            &keep[..lanes],
+            &u.n,
+            &res.albedo,
+            &res.conf,
+            &res.inliers,
+        );
     }
     irls_lanes::<FMA>(pack, Some(t), out);
 }

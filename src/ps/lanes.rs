@@ -46,6 +46,14 @@ impl F8 {
         self.zip(o, |a, b| if a < b { a } else { b })
     }
     #[inline(always)]
+    pub fn sqrt(self) -> Self {
+        let mut r = [0.0; L];
+        for l in 0..L {
+            r[l] = self.0[l].sqrt();
+        }
+        Self(r)
+    }
+    #[inline(always)]
     pub fn abs(self) -> Self {
         let mut r = [0.0; L];
         for l in 0..L {
@@ -94,6 +102,14 @@ impl std::ops::Mul for F8 {
     #[inline(always)]
     fn mul(self, o: Self) -> Self {
         self.zip(o, |a, b| a * b)
+    }
+}
+
+impl std::ops::Div for F8 {
+    type Output = Self;
+    #[inline(always)]
+    fn div(self, o: Self) -> Self {
+        self.zip(o, |a, b| a / b)
     }
 }
 

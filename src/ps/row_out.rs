@@ -51,9 +51,18 @@ impl RowOut<'_> {
     }
 
     /// The pixels `l` of a block (starting at column `col`) where `keep[l]`, none of which
-    /// needed reweighting: the row is sliced once, so the stores carry no bounds checks.
+    /// needed reweighting: the row is sliced once, so the stores carry no bounds checks
+    /// (stored one by one, each pixel's five checks were about 40 instructions).
     #[inline(always)]
-    pub fn put_block(&mut self, col: usize, keep: &[bool], normal: &[V; 3], albedo: &[V; 3], conf: &V, inliers: u16) {
+    pub fn put_block(
+        &mut self,
+        col: usize,
+        keep: &[bool],
+        normal: &[V; 3],
+        albedo: &[V; 3],
+        conf: &V,
+        inliers: &[u16; L],
+    ) {
         let n = keep.len().min(L);
         let nrm = &mut self.normal[col..col + n];
         let alb = &mut self.albedo[col..col + n];
@@ -67,7 +76,7 @@ impl RowOut<'_> {
                 alb[l] = [albedo[0][l], albedo[1][l], albedo[2][l]];
                 mask[l] = true;
                 cf[l] = conf[l];
-                inl[l] = inliers;
+                inl[l] = inliers[l];
                 solved += 1;
             }
         }

@@ -1,12 +1,15 @@
-//! The robust solver's two IRLS passes over the lights: (A) the residual scale and the
-//! finish sums, (B) the new weights. Each is written twice: on the lane type (the
-//! portable build) and in explicit AVX2 vectors (the AVX2 builds).
+//! The robust solver's passes over the lights that are not normal equations: phase 1's
+//! fused pass over the base samples (the clean test's residual statistics and the finish
+//! sums), and the two IRLS passes, (A) the residual scale and the finish sums, (B) the
+//! new weights. Each is written twice: on the lane type (the portable build) and in
+//! explicit AVX2 vectors (the AVX2 builds).
 //!
-//! Written on the lane type only, the compiler kept each pass's eight accumulators and eleven
-//! constants in the sixteen registers by moving the accumulators from register to
-//! register on every light (about ten moves per light), reloaded constants it had
-//! spilled, and checked the bounds of pass B's output on every light: 48 and 51
-//! instructions per light and block of eight lanes. Here the constants are read from
+//! Written on the lane type only, inside the one large kernel function, the compiler
+//! kept the accumulators and constants in the sixteen registers by moving accumulators
+//! from register to register on every light (six to ten moves per light, and how many
+//! changed with unrelated code), reloaded constants it had spilled, and checked the
+//! bounds of pass B's output on every light: 27–33, 48 and 51 instructions per light
+//! and block of eight lanes. Here the constants are read from
 //! memory as operands and the accumulators are named registers. The arithmetic is the
 //! lane-type passes' of [`super::block`], operation for operation, so the normals are
 //! bit-identical (`block::tests::lanes_match_the_per_pixel_reference` and
@@ -14,6 +17,114 @@
 //! portable build).
 
 use super::lanes::{dot3, f8s, vs, F8, ONE, V, ZF};
+
+/// Phase 1's fused pass: per-lane constants.
+#[derive(Debug, Clone, Copy)]
+pub struct BaseConsts {
+    /// The base fit's unit normal and albedo.
+    pub n: [V; 3],
+    pub rho: V,
+    /// The shadow floor: the base samples are those with a grey above it.
+    pub floor: V,
+}
+
+/// Phase 1's fused pass: per lane, over the base samples (weight 0 or 1), Σ s·x_c,
+/// Σ s², Σ r², the largest |r| and Σ g (s = max(n·l, 0), r = g − ρ·n·l).
+#[derive(Debug, Clone, Copy)]
+pub struct BaseSums {
+    pub num: [V; 3],
+    pub den: V,
+    pub res2: V,
+    pub worst: V,
+    pub gsum: V,
+}
+
+/// Phase 1's fused pass over `k` lights (`dir`, `grey` and `rgb` hold `k` vectors each).
+#[inline(always)]
+pub fn base_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts) -> BaseSums {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: as in `scale_pass`.
+        #[allow(unsafe_code)]
+        return unsafe { base_pass_avx2(dir, grey, rgb, c) };
+    }
+    let k = grey.len();
+    let d = [&dir[0][..k], &dir[1][..k], &dir[2][..k]];
+    let rgb = [&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]];
+    let (nv, rv, fl) = (f8s(c.n), F8(c.rho), F8(c.floor));
+    let mut num = [ZF; 3];
+    let (mut den, mut res2, mut worst, mut gs) = (ZF, ZF, ZF, ZF);
+    for j in 0..k {
+        let gv = F8(grey[j]);
+        let wj = gv.gt_select(fl, ONE, ZF);
+        let dot = dot3::<FMA>(nv, F8(d[0][j]), F8(d[1][j]), F8(d[2][j]));
+        let s = dot.max(ZF);
+        let rr = gv - rv * dot;
+        let ws = wj * s;
+        num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
+        num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
+        num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
+        den = ws.mad::<FMA>(s, den);
+        res2 = (wj * rr).mad::<FMA>(rr, res2);
+        worst = worst.max(rr.abs() * wj);
+        gs = wj.mad::<FMA>(gv, gs);
+    }
+    BaseSums {
+        num: vs(num),
+        den: den.0,
+        res2: res2.0,
+        worst: worst.0,
+        gsum: gs.0,
+    }
+}
+
+/// [`base_pass`] in explicit AVX2 vectors.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+pub fn base_pass_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts) -> BaseSums {
+    use super::lanes::{from_lanes, lanes_of, to_lanes};
+    use std::arch::x86_64::*;
+    let k = grey.len();
+    let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
+    let (rr, gg, bb) = (&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]);
+    let z = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+    let (n0, n1, n2) = (from_lanes(c.n[0]), from_lanes(c.n[1]), from_lanes(c.n[2]));
+    let (rho, floor) = (from_lanes(c.rho), from_lanes(c.floor));
+    let (mut num0, mut num1, mut num2) = (z, z, z);
+    let (mut den, mut res2, mut worst, mut gs) = (z, z, z, z);
+    for j in 0..k {
+        let g = from_lanes(grey[j]);
+        let wj = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, floor), one);
+        let dot = _mm256_fmadd_ps(
+            n2,
+            from_lanes(zs[j]),
+            _mm256_fmadd_ps(n1, from_lanes(ys[j]), _mm256_mul_ps(n0, from_lanes(xs[j]))),
+        );
+        let s = _mm256_max_ps(dot, z);
+        let r = _mm256_sub_ps(g, _mm256_mul_ps(rho, dot));
+        let ws = _mm256_mul_ps(wj, s);
+        num0 = _mm256_fmadd_ps(ws, from_lanes(rr[j]), num0);
+        num1 = _mm256_fmadd_ps(ws, from_lanes(gg[j]), num1);
+        num2 = _mm256_fmadd_ps(ws, from_lanes(bb[j]), num2);
+        den = _mm256_fmadd_ps(ws, s, den);
+        res2 = _mm256_fmadd_ps(_mm256_mul_ps(wj, r), r, res2);
+        worst = _mm256_max_ps(worst, _mm256_mul_ps(_mm256_and_ps(r, magnitude), wj));
+        gs = _mm256_fmadd_ps(wj, g, gs);
+    }
+    BaseSums {
+        num: lanes_of([num0, num1, num2]),
+        den: to_lanes(den),
+        res2: to_lanes(res2),
+        worst: to_lanes(worst),
+        gsum: to_lanes(gs),
+    }
+}
 
 /// Pass A's per-lane constants for one round.
 #[derive(Debug, Clone, Copy)]
