@@ -47,11 +47,7 @@ impl F8 {
     }
     #[inline(always)]
     pub fn sqrt(self) -> Self {
-        let mut r = [0.0; L];
-        for l in 0..L {
-            r[l] = self.0[l].sqrt();
-        }
-        Self(r)
+        self.zip(self, |a, _| a.sqrt())
     }
     #[inline(always)]
     pub fn abs(self) -> Self {
