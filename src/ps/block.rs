@@ -598,67 +598,91 @@ fn robust_tile<const FMA: bool>(
         t.apply_near(geo, job.stack.width, i0);
     }
     let k = t.k;
-    for blk in 0..n.div_ceil(L) {
+    let nb = n.div_ceil(L);
+    // The three stages run over every block of the tile in turn, not block by block:
+    // each stage ends in a serial chain (a 3x3 solve, square roots, divisions) that the
+    // next stage of the same block waits on, and with the blocks in between the
+    // out-of-order core runs the next block's pass while the chain completes.
+    let mut live = [[false; L]; BLOCKS];
+    let mut floor = [[f32::INFINITY; L]; BLOCKS];
+    let mut all_usable = [false; BLOCKS];
+    for blk in 0..nb {
         let lanes = (n - blk * L).min(L);
-        let mut live = [false; L];
+        let live = &mut live[blk];
         for l in 0..lanes {
             live[l] = want[blk * L + l];
         }
         if !live.iter().any(|&v| v) {
             continue;
         }
-        let r = t.range(blk);
         // Pass 1: the first fit over every usable sample: the projection from the gather
         // where nothing is clipped (the common case), else the normal equations.
         // Branch-free over the lanes (`&`, `|`), as the loops between the passes are.
-        let mut all_usable = job.pinv.is_some();
+        let mut usable_all = job.pinv.is_some();
         for l in 0..L {
-            all_usable &= !live[l] | (t.nusable[blk][l] >= k as f32);
+            usable_all &= !live[l] | (t.nusable[blk][l] >= k as f32);
         }
-        let projected = || Fit::from_f32(&t.proj[blk]);
-        let floor = {
-            let (sol, cnt) = if all_usable {
-                (projected(), [k as f32; L])
-            } else {
-                let d = t.dirs(blk);
-                let usable = Weights::Above([USABLE; L]);
-                let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], usable);
-                (lane_fit::solve(&a, &bv), cnt)
-            };
-            let mut floor = [f32::INFINITY; L];
-            for l in 0..L {
-                let [x, y, z] = [sol.b[0][l], sol.b[1][l], sol.b[2][l]];
-                let rho0 = (x * x + y * y + z * z).sqrt();
-                let dark = !job.keep_dark && rho0 < DARK_ALBEDO;
-                live[l] = live[l] & (cnt[l] >= 3.0) & sol.ok[l] & !dark;
-                if live[l] {
-                    floor[l] = (FLOOR_FRAC * rho0 as f32).max(1e-5);
-                }
-            }
-            floor
-        };
-        // Pass 2: the fit over the base samples (usable and above the shadow floor).
-        // Where every live lane keeps every sample (nothing clipped, nothing under the
-        // floor: the least stored grey is above the floor) the base fit is the
-        // all-lights fit of pass 1, already in hand.
-        let mut kept_all = true;
-        for l in 0..L {
-            kept_all &= !live[l] | (t.gmin[blk][l] > floor[l]);
-        }
-        let (mut fit, cnt) = if all_usable && kept_all {
-            (projected(), [k as f32; L])
+        all_usable[blk] = usable_all;
+        let (sol, cnt) = if usable_all {
+            (Fit::from_f32(&t.proj[blk]), [k as f32; L])
         } else {
-            let d = dirs_of(&t.dir, t.near, k, blk);
-            let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], Weights::Above(floor));
+            let d = t.dirs(blk);
+            let usable = Weights::Above([USABLE; L]);
+            let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[t.range(blk)], usable);
             (lane_fit::solve(&a, &bv), cnt)
         };
+        for l in 0..L {
+            let [x, y, z] = [sol.b[0][l], sol.b[1][l], sol.b[2][l]];
+            let rho0 = (x * x + y * y + z * z).sqrt();
+            let dark = !job.keep_dark && rho0 < DARK_ALBEDO;
+            live[l] = live[l] & (cnt[l] >= 3.0) & sol.ok[l] & !dark;
+            if live[l] {
+                floor[blk][l] = (FLOOR_FRAC * rho0 as f32).max(1e-5);
+            }
+        }
+    }
+    // Pass 2: the fit over the base samples (usable and above the shadow floor).
+    // Where every live lane keeps every sample (nothing clipped, nothing under the
+    // floor: the least stored grey is above the floor) the base fit is the all-lights
+    // fit of pass 1, already in hand.
+    let mut fits = [Fit {
+        b: [[0.0; L]; 3],
+        ok: [false; L],
+    }; BLOCKS];
+    let mut counts = [Z; BLOCKS];
+    for blk in 0..nb {
+        if !live[blk].iter().any(|&v| v) {
+            continue;
+        }
+        let mut kept_all = true;
+        for l in 0..L {
+            kept_all &= !live[blk][l] | (t.gmin[blk][l] > floor[blk][l]);
+        }
+        let (mut fit, cnt) = if all_usable[blk] && kept_all {
+            (Fit::from_f32(&t.proj[blk]), [k as f32; L])
+        } else {
+            let d = dirs_of(&t.dir, t.near, k, blk);
+            let above = Weights::Above(floor[blk]);
+            let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[t.range(blk)], above);
+            (lane_fit::solve(&a, &bv), cnt)
+        };
+        for l in 0..L {
+            fit.ok[l] &= live[blk][l] && cnt[l] >= 3.0;
+        }
+        fits[blk] = fit;
+        counts[blk] = cnt;
+    }
+    for blk in 0..nb {
+        let lanes = (n - blk * L).min(L);
+        if !(0..lanes).any(|l| want[blk * L + l]) {
+            continue;
+        }
+        let (fit, cnt, floor) = (&fits[blk], counts[blk], floor[blk]);
+        let r = t.range(blk);
         // Every plane sliced to exactly `k`, so that the passes index them unchecked.
         let d = t.dirs(blk);
         let d = [&d[0][..k], &d[1][..k], &d[2][..k]];
         let g = &t.grey[r.clone()][..k];
-        for l in 0..L {
-            fit.ok[l] &= live[l] && cnt[l] >= 3.0;
-        }
         let u = fit.unit();
         // Pass 3, fused: residual statistics for the clean test and the finish sums.
         let rgb = [
