@@ -40,7 +40,11 @@ def read_png(path):
 
 
 def load(session):
-    with open(os.path.join(session, "truth", "lights.json")) as f:
+    # The simulator's true lights, else the session's calibrated ones.
+    path = os.path.join(session, "truth", "lights.json")
+    if not os.path.exists(path):
+        path = os.path.join(session, "lights.json")
+    with open(path) as f:
         lights = json.load(f)["lights"]
     frames = []
     for light in lights:
