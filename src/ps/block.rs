@@ -646,7 +646,7 @@ fn robust_tile<const FMA: bool>(
     // floor: the least stored grey is above the floor) the base fit is the all-lights
     // fit of pass 1, already in hand.
     let mut fits = [Fit {
-        b: [[0.0; L]; 3],
+        b: [DZ; 3],
         ok: [false; L],
     }; BLOCKS];
     let mut counts = [Z; BLOCKS];

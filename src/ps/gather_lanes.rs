@@ -33,7 +33,7 @@ impl<'a> GatherLights<'a> {
             .iter()
             .map(|&f| stack.frames[f].image.data.as_slice())
             .collect();
-        let shortest = super::lanes::shortest(&data);
+        let shortest = super::lanes::shortest(data.iter().copied());
         let rgb = rows.frame.iter().all(|&f| stack.frames[f].image.channels == 3);
         let consts = rows
             .inv_rgb

@@ -200,10 +200,10 @@ pub unsafe fn rgb_block_unchecked(s: &[u16], at: usize) -> &[u16; 3 * L] {
     unsafe { &*s.as_ptr().add(at).cast::<[u16; 3 * L]>() }
 }
 
-/// The length of the shortest of `frames` (0 for none): a block that ends within it is in
-/// every one of them.
-pub fn shortest(frames: &[&[u16]]) -> usize {
-    frames.iter().map(|f| f.len()).min().unwrap_or(0)
+/// The length of the shortest of some frames' samples (0 for none): a block that ends
+/// within it is in every one of them.
+pub fn shortest<'a>(frames: impl IntoIterator<Item = &'a [u16]>) -> usize {
+    frames.into_iter().map(<[u16]>::len).min().unwrap_or(0)
 }
 
 /// Panics unless the block of 24 samples at `at` ends within `shortest`: the one check

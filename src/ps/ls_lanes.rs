@@ -373,7 +373,7 @@ pub fn solve<const FMA: bool>(
         })
         .collect();
     let rgb = srcs.iter().all(|&(_, ch)| ch == 3);
-    let shortest = srcs.iter().map(|&(s, _)| s.len()).min().unwrap_or(0);
+    let shortest = super::lanes::shortest(srcs.iter().map(|&(s, _)| s));
     #[cfg(target_arch = "x86_64")]
     let avx512 = FMA && super::lanes::avx512_available();
     for p0 in (0..n).step_by(L) {
