@@ -57,15 +57,84 @@ fn speckle_inside(r: &Rgbn, i: usize, cos_speckle: f32) -> Option<Vec3> {
         acc[1] += n[1];
         acc[2] += n[2];
     }
-    let len = (acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2]).sqrt();
-    if len < 8.0 * CONSENSUS as f32 {
-        return None;
-    }
-    let n = r.normal[i];
-    if n[0] * acc[0] + n[1] * acc[1] + n[2] * acc[2] >= cos_speckle * len {
+    flagged(r.normal[i], acc, cos_speckle * cos_speckle)
+}
+
+/// The speckle test on a pixel's normal `n` and the sum `acc` of its 8 solved
+/// neighbours, without a square root: the neighbours agree when |acc| ≥ 8·[`CONSENSUS`],
+/// and `n` is a speckle when n·acc < cos·|acc|, i.e. unless n·acc ≥ 0 and
+/// (n·acc)² ≥ cos²·|acc|². Returns the neighbours' unit mean.
+#[inline(always)]
+fn flagged(n: [f32; 3], acc: [f32; 3], cos2: f32) -> Option<Vec3> {
+    const AGREE2: f32 = (8.0 * CONSENSUS * 8.0 * CONSENSUS) as f32;
+    let len2 = acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2];
+    let dot = n[0] * acc[0] + n[1] * acc[1] + n[2] * acc[2];
+    if len2 < AGREE2 || (dot >= 0.0 && dot * dot >= cos2 * len2) {
         return None;
     }
     geom::normalize(acc.map(f64::from))
+}
+
+/// The speckles of interior row `row` into `found`. The 8-neighbour sums come from a
+/// window sliding over the sums of three rows per column (three additions per
+/// component and pixel instead of eight, and no branch on the neighbours' masks): the
+/// scan of every pixel was 8% of the robust solve's time with a square root, eight
+/// mask tests and eight bounds checks per pixel.
+fn row_speckles(r: &Rgbn, row: usize, cos2: f32, found: &mut Vec<(usize, Vec3)>) {
+    let w = r.width;
+    let (rows, masks) = (
+        &r.normal[(row - 1) * w..(row + 2) * w],
+        &r.mask[(row - 1) * w..(row + 2) * w],
+    );
+    let (up, rest) = rows.split_at(w);
+    let (mid, down) = rest.split_at(w);
+    let (up_m, rest_m) = masks.split_at(w);
+    let (mid_m, down_m) = rest_m.split_at(w);
+    let three = Three {
+        up,
+        mid,
+        down,
+        up_m,
+        mid_m,
+        down_m,
+    };
+    let (mut left, mut here) = (three.column(0), three.column(1));
+    for c in 1..w - 1 {
+        let right = three.column(c + 1);
+        if left.1 & here.1 & right.1 {
+            let n = mid[c];
+            let mut acc = [0.0f32; 3];
+            for a in 0..3 {
+                acc[a] = left.0[a] + here.0[a] + right.0[a] - n[a];
+            }
+            if let Some(m) = flagged(n, acc, cos2) {
+                found.push((row * w + c, m));
+            }
+        }
+        (left, here) = (here, right);
+    }
+}
+
+/// Three rows of normals and masks, for [`row_speckles`].
+struct Three<'a> {
+    up: &'a [[f32; 3]],
+    mid: &'a [[f32; 3]],
+    down: &'a [[f32; 3]],
+    up_m: &'a [bool],
+    mid_m: &'a [bool],
+    down_m: &'a [bool],
+}
+
+impl Three<'_> {
+    /// Column `c`'s sum of the three normals, and whether all three are solved. A plain
+    /// function, not a closure: the closure was left out of line, its result passed
+    /// through the stack.
+    #[inline(always)]
+    fn column(&self, c: usize) -> ([f32; 3], bool) {
+        let (a, b, d) = (self.up[c], self.mid[c], self.down[c]);
+        let sum = [a[0] + b[0] + d[0], a[1] + b[1] + d[1], a[2] + b[2] + d[2]];
+        (sum, self.up_m[c] & self.mid_m[c] & self.down_m[c])
+    }
 }
 
 /// Repair the speckles of a robust solve in place; returns how many pixels changed.
@@ -113,17 +182,18 @@ fn repair_some(pass: &Pass<'_>, out: &mut Rgbn, candidates: Option<&[usize]>) ->
     let cos_speckle = SPECKLE_DEG.to_radians().cos() as f32;
     let flagged: Vec<(usize, Vec3)> = match candidates {
         // Row by row, so that no pixel pays `speckle`'s division of its index into
-        // column and row (the scan went from 6.4% to 5.6% of the robust solve).
+        // column and row, with sliding sums (`row_speckles`).
         None if out.width < 3 => Vec::new(),
         None => {
-            let (w, h) = (out.width, out.height);
             let out = &*out;
-            (1..h.saturating_sub(1))
+            let cos2 = cos_speckle * cos_speckle;
+            (1..out.height.saturating_sub(1))
                 .into_par_iter()
-                .flat_map_iter(|row| {
-                    (row * w + 1..(row + 1) * w - 1)
-                        .filter_map(move |i| speckle_inside(out, i, cos_speckle).map(|m| (i, m)))
+                .fold(Vec::new, |mut found, row| {
+                    row_speckles(out, row, cos2, &mut found);
+                    found
                 })
+                .flatten_iter()
                 .collect()
         }
         Some(c) => c
@@ -168,4 +238,79 @@ fn repair_some(pass: &Pass<'_>, out: &mut Rgbn, candidates: Option<&[usize]>) ->
         }
     }
     fixes.into_iter().map(|(i, _)| i).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A field of normals tilted a few degrees at random, with some pixels masked and
+    /// some flipped far from their neighbours.
+    fn field(w: usize, h: usize, seed: u64) -> Rgbn {
+        let mut r = Rgbn::empty(w, h);
+        let mut s = seed | 1;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for i in 0..w * h {
+            let (u, v, kind) = (next() - 0.5, next() - 0.5, next());
+            let tilt = if kind < 0.1 { 1.2 } else { 0.15 };
+            let n = geom::normalize([tilt * u, tilt * v, 1.0]).unwrap();
+            r.normal[i] = n.map(|x| x as f32);
+            r.mask[i] = kind > 0.03;
+        }
+        r
+    }
+
+    proptest! {
+        /// The sliding-window scan flags exactly the pixels the per-pixel test flags, with
+        /// the same neighbours' mean (to rounding: the sums run in another order).
+        #[test]
+        fn row_scan_matches_the_per_pixel_test(w in 3usize..40, h in 3usize..12, seed in any::<u64>()) {
+            let r = field(w, h, seed);
+            let cos = SPECKLE_DEG.to_radians().cos() as f32;
+            let mut scan = Vec::new();
+            for row in 1..h - 1 {
+                row_speckles(&r, row, cos * cos, &mut scan);
+            }
+            let each: Vec<(usize, Vec3)> =
+                (0..w * h).filter_map(|i| speckle(&r, i, cos).map(|m| (i, m))).collect();
+            prop_assert_eq!(scan.len(), each.len());
+            for ((i, m), (j, e)) in scan.iter().zip(&each) {
+                prop_assert_eq!(i, j);
+                prop_assert!(geom::dot(*m, *e) > 1.0 - 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn a_flipped_pixel_among_agreeing_neighbours_is_a_speckle() {
+        let mut r = Rgbn::empty(5, 5);
+        for i in 0..25 {
+            r.normal[i] = [0.0, 0.0, 1.0];
+            r.mask[i] = true;
+        }
+        r.normal[12] = [0.6, 0.0, 0.8];
+        let cos = SPECKLE_DEG.to_radians().cos() as f32;
+        let mut found = Vec::new();
+        for row in 1..4 {
+            row_speckles(&r, row, cos * cos, &mut found);
+        }
+        // The centre, and none of its neighbours (each has the centre among its eight,
+        // which tilts their mean by ~4.6°, under the 10° test).
+        assert_eq!(found.len(), 1);
+        assert_eq!(found[0].0, 12);
+        assert!((found[0].1[2] - 1.0).abs() < 1e-12);
+        // Masking one neighbour removes the consensus.
+        r.mask[6] = false;
+        found.clear();
+        for row in 1..4 {
+            row_speckles(&r, row, cos * cos, &mut found);
+        }
+        assert!(found.is_empty());
+    }
 }
