@@ -728,7 +728,7 @@ fn robust_tile<const FMA: bool>(
                 pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], floor[l], cnt[l]);
             }
         }
-        out.put_block(
+        out.put_block::<FMA>(
             slot0 + blk * L,
             &keep[..lanes],
             &u.n,

@@ -516,6 +516,6 @@ pub fn solve<const FMA: bool>(
         }
         let nv = [nv[0].0, nv[1].0, nv[2].0];
         let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
-        out.put_block(col0 + p0, &keep[..lanes], &nv, &albedo, &conf, &[inliers; L]);
+        out.put_block::<FMA>(col0 + p0, &keep[..lanes], &nv, &albedo, &conf, &[inliers; L]);
     }
 }

@@ -53,8 +53,12 @@ impl RowOut<'_> {
     /// The pixels `l` of a block (starting at column `col`) where `keep[l]`, none of which
     /// needed reweighting: the row is sliced once, so the stores carry no bounds checks
     /// (stored one by one, each pixel's five checks were about 40 instructions).
+    ///
+    /// `FMA`: called from the AVX2 kernels, where a block whose every lane is kept is
+    /// stored in whole vectors ([`put_full_avx2`]): lane by lane that was about 130
+    /// instructions per block, 7% of `ls`'s instructions and 12% of its time.
     #[inline(always)]
-    pub fn put_block(
+    pub fn put_block<const FMA: bool>(
         &mut self,
         col: usize,
         keep: &[bool],
@@ -63,6 +67,25 @@ impl RowOut<'_> {
         conf: &V,
         inliers: &[u16; L],
     ) {
+        #[cfg(target_arch = "x86_64")]
+        if FMA && keep.len() == L && keep.iter().all(|&k| k) {
+            let r = col..col + L;
+            let out = FullBlock {
+                normal: &mut self.normal[r.clone()],
+                albedo: &mut self.albedo[r.clone()],
+                mask: &mut self.mask[r.clone()],
+                conf: &mut self.conf[r.clone()],
+                inl: &mut self.inl[r],
+            };
+            // SAFETY: `FMA` kernels run only after a run-time AVX2 + FMA check (see
+            // `block::dispatch`).
+            #[allow(unsafe_code)]
+            unsafe {
+                put_full_avx2(out, normal, albedo, conf, inliers)
+            };
+            self.counts.solved += L;
+            return;
+        }
         let n = keep.len().min(L);
         let nrm = &mut self.normal[col..col + n];
         let alb = &mut self.albedo[col..col + n];
@@ -108,6 +131,71 @@ impl RowOut<'_> {
     }
 }
 
+/// One block's slices of a row, [`L`] pixels each.
+#[cfg(target_arch = "x86_64")]
+struct FullBlock<'r> {
+    normal: &'r mut [[f32; 3]],
+    albedo: &'r mut [[f32; 3]],
+    mask: &'r mut [bool],
+    conf: &'r mut [f32],
+    inl: &'r mut [u16],
+}
+
+/// Three lane vectors (x, y, z of eight pixels) as eight interleaved triples: each
+/// output vector takes its x, y and z from one shared permutation of the three and two
+/// blends (the triples' order repeats every three positions).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn interleave3(v: &[V; 3], out: &mut [[f32; 3]]) {
+    use super::lanes::from_lanes;
+    use std::arch::x86_64::*;
+    let out = &mut out[..L];
+    let (x, y, z) = (from_lanes(v[0]), from_lanes(v[1]), from_lanes(v[2]));
+    let idx = [
+        _mm256_setr_epi32(0, 0, 0, 1, 1, 1, 2, 2),
+        _mm256_setr_epi32(2, 3, 3, 3, 4, 4, 4, 5),
+        _mm256_setr_epi32(5, 5, 6, 6, 6, 7, 7, 7),
+    ];
+    let p = |i: usize| {
+        (
+            _mm256_permutevar8x32_ps(x, idx[i]),
+            _mm256_permutevar8x32_ps(y, idx[i]),
+            _mm256_permutevar8x32_ps(z, idx[i]),
+        )
+    };
+    let (px, py, pz) = p(0);
+    let o0 = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(px, py), pz);
+    let (px, py, pz) = p(1);
+    let o1 = _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(px, py), pz);
+    let (px, py, pz) = p(2);
+    let o2 = _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(px, py), pz);
+    let dst = out.as_mut_ptr().cast::<f32>();
+    // SAFETY: `out` holds exactly L triples, 24 f32: the three unaligned stores write
+    // its 96 bytes.
+    #[allow(unsafe_code)]
+    unsafe {
+        _mm256_storeu_ps(dst, o0);
+        _mm256_storeu_ps(dst.add(8), o1);
+        _mm256_storeu_ps(dst.add(16), o2);
+    }
+}
+
+/// A block whose every pixel is kept, in whole vectors.
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline(never)]
+fn put_full_avx2(out: FullBlock<'_>, normal: &[V; 3], albedo: &[V; 3], conf: &V, inliers: &[u16; L]) {
+    interleave3(normal, out.normal);
+    interleave3(albedo, out.albedo);
+    out.conf[..L].copy_from_slice(conf);
+    out.inl[..L].copy_from_slice(inliers);
+    out.mask[..L].fill(true);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -147,5 +235,52 @@ mod tests {
             ([false, true], [0.0, 0.0, 1.0], [0.5; 3], 0.9, 12)
         );
         assert_eq!((n[0], c[0], i[0]), ([0.0; 3], 0.0, 0));
+    }
+
+    /// The whole-vector store of a fully kept block writes what the lane-by-lane store
+    /// writes, and nothing outside the block.
+    #[test]
+    fn full_blocks_store_as_lane_by_lane() {
+        #[cfg(target_arch = "x86_64")]
+        if !std::arch::is_x86_feature_detected!("avx2") || !std::arch::is_x86_feature_detected!("fma") {
+            return;
+        }
+        let lanes = |base: f32| -> [V; 3] {
+            std::array::from_fn(|a| std::array::from_fn(|l| base + 10.0 * a as f32 + l as f32))
+        };
+        let (normal, albedo) = (lanes(0.5), lanes(100.25));
+        let conf: V = std::array::from_fn(|l| 0.1 * l as f32);
+        let inliers: [u16; L] = std::array::from_fn(|l| 3 + l as u16);
+        let mut rows = Vec::new();
+        for fast in [false, true] {
+            let w = L + 5;
+            let (mut n, mut a, mut m, mut c, mut i) = (
+                vec![[-1.0; 3]; w],
+                vec![[-1.0; 3]; w],
+                vec![false; w],
+                vec![-1.0; w],
+                vec![0u16; w],
+            );
+            let mut row = RowOut {
+                normal: &mut n,
+                albedo: &mut a,
+                mask: &mut m,
+                conf: &mut c,
+                inl: &mut i,
+                counts: PassCounts::default(),
+            };
+            let keep = [true; L];
+            if fast {
+                row.put_block::<true>(2, &keep, &normal, &albedo, &conf, &inliers);
+            } else {
+                row.put_block::<false>(2, &keep, &normal, &albedo, &conf, &inliers);
+            }
+            assert_eq!(row.counts.solved, L);
+            rows.push((n, a, m, c, i));
+        }
+        assert_eq!(rows[0], rows[1]);
+        let (n, _, m, _, _) = &rows[1];
+        assert_eq!(n[2 + 3], [3.5, 13.5, 23.5]);
+        assert!(!m[1] && m[2] && m[2 + L - 1] && !m[2 + L]);
     }
 }
