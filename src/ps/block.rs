@@ -63,12 +63,11 @@ pub struct LaneTile {
     /// lights).
     outer: Vec<Products>,
     /// Per block, from the gather (distant lights only): the pseudo-inverse projection
-    /// of the grey samples, their maximum (ls) or the least stored grey (robust) and the
-    /// count of usable samples.
+    /// of the grey samples, and their maximum (ls) or the least stored grey (robust: −1
+    /// where some sample is clipped, so it also says whether every sample is usable).
     proj: [[V; 3]; BLOCKS],
     gmax: [V; BLOCKS],
     gmin: [V; BLOCKS],
-    nusable: [V; BLOCKS],
 }
 
 impl LaneTile {
@@ -93,7 +92,6 @@ impl LaneTile {
             proj: [[Z; 3]; BLOCKS],
             gmax: [Z; BLOCKS],
             gmin: [Z; BLOCKS],
-            nusable: [Z; BLOCKS],
         }
     }
 
@@ -173,7 +171,6 @@ fn gather<const FMA: bool>(
     let mut proj = [[Z; 3]; BLOCKS];
     let mut gmax = [Z; BLOCKS];
     let mut gmin = [Z; BLOCKS];
-    let mut nus = [Z; BLOCKS];
     // Block-outer, so that the projection sums stay in registers (with the lights outer
     // they lived in memory, and LLVM made the running maximum a masked store, which is
     // microcoded on AMD cores: it cost a tenth of the whole solve).
@@ -203,13 +200,11 @@ fn gather<const FMA: bool>(
             };
             proj[b] = sums.proj;
             gmin[b] = sums.gmin;
-            nus[b] = sums.nusable;
             continue;
         }
         let mut pb = [ZF; 3];
         let mut gm = ZF;
         let mut gn = F8::splat(f32::INFINITY);
-        let mut nu = ZF;
         for (j, &f) in rows.frame.iter().enumerate() {
             let img = &stack.frames[f].image;
             let inv = rows.inv_rgb[j];
@@ -226,16 +221,14 @@ fn gather<const FMA: bool>(
             t.rgb[2][o] = (x[2] * iv[2]).0;
             let gr = dot3::<FMA>(lw, x[0], x[1], x[2]);
             // ls uses every sample: no marks.
-            let u = if clamp {
+            if clamp {
                 t.grey[o] = gr.0;
-                ONE
             } else {
                 let u = x[0].max(x[1]).max(x[2]).ge_select(clipf, ZF, ONE);
                 let marked = u.gt_select(ZF, gr, F8::splat(-1.0));
                 t.grey[o] = marked.0;
                 gn = gn.min(marked);
-                u
-            };
+            }
             if let Some(p) = pinv {
                 let gv = if clamp { gr.min(ONE) } else { gr };
                 let pj = splats(p[j]);
@@ -243,18 +236,15 @@ fn gather<const FMA: bool>(
                 pb[1] = pj[1].mad::<FMA>(gv, pb[1]);
                 pb[2] = pj[2].mad::<FMA>(gv, pb[2]);
                 gm = gm.max(gv);
-                nu = nu + u;
             }
         }
         proj[b] = vs(pb);
         gmax[b] = gm.0;
         gmin[b] = gn.0;
-        nus[b] = nu.0;
     }
     t.proj = proj;
     t.gmax = gmax;
     t.gmin = gmin;
-    t.nusable = nus;
 }
 
 /// Per-lane finish sums: colour albedo numerators, Σ w·s², Σ w, Σ w·r², inliers.
@@ -620,7 +610,7 @@ fn robust_tile<const FMA: bool>(
         // Branch-free over the lanes (`&`, `|`), as the loops between the passes are.
         let mut usable_all = job.pinv.is_some();
         for l in 0..L {
-            usable_all &= !live[l] | (t.nusable[blk][l] >= k as f32);
+            usable_all &= !live[l] | (t.gmin[blk][l] > USABLE);
         }
         all_usable[blk] = usable_all;
         let (sol, cnt) = if usable_all {

@@ -7,7 +7,7 @@
 //! a hundred instructions: the light's constants looked up through the stack's frames,
 //! bounds checks, the zeroing of a padding buffer for partial blocks and the projection
 //! sums spilled to the stack. Here the per-light constants sit in one array, the frames'
-//! samples in another, and the five sums stay in registers.
+//! samples in another, and the four sums stay in registers.
 
 use super::kernel::LUMA;
 use super::lanes::{Splat, V};
@@ -71,13 +71,12 @@ pub struct BlockPlanes<'t> {
     pub rgb: [&'t mut [V]; 3],
 }
 
-/// What the gather sums over a block: the projection, the least stored grey (−1 when
-/// some sample is clipped) and the count of usable samples, per lane.
+/// What the gather sums over a block: the projection and the least stored grey (−1 when
+/// some sample is clipped: no count of the usable samples is needed), per lane.
 #[derive(Debug, Clone, Copy)]
 pub struct BlockSums {
     pub proj: [V; 3],
     pub gmin: V,
-    pub nusable: V,
 }
 
 /// One full RGB block of the gather, stamped out per instruction set. `at` is the
@@ -96,10 +95,9 @@ macro_rules! gather_block {
             use super::lanes::{check_block, from_lanes, lanes_of, prefetch, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
-            let one = _mm256_set1_ps(1.0);
             let clipv = _mm256_set1_ps(clip);
             let unusable = _mm256_set1_ps(-1.0);
-            let (mut p0, mut p1, mut p2, mut nu) = (z, z, z, z);
+            let (mut p0, mut p1, mut p2) = (z, z, z);
             let mut gm = _mm256_set1_ps(f32::INFINITY);
             let BlockPlanes {
                 grey,
@@ -132,12 +130,10 @@ macro_rules! gather_block {
                 p1 = _mm256_fmadd_ps(k!(7), gv, p1);
                 p2 = _mm256_fmadd_ps(k!(8), gv, p2);
                 gm = _mm256_min_ps(gm, marked);
-                nu = _mm256_add_ps(nu, _mm256_and_ps(ok, one));
             }
             BlockSums {
                 proj: lanes_of([p0, p1, p2]),
                 gmin: to_lanes(gm),
-                nusable: to_lanes(nu),
             }
         }
     };
