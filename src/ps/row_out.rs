@@ -200,17 +200,37 @@ fn put_full_avx2(out: FullBlock<'_>, normal: &[V; 3], albedo: &[V; 3], conf: &V,
 mod tests {
     use super::*;
 
+    /// A row's buffers of `w` pixels, every value `fill` (masks false, inliers 0).
+    #[derive(Debug, Clone, PartialEq)]
+    struct Bufs(Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<bool>, Vec<f32>, Vec<u16>);
+
+    impl Bufs {
+        fn new(w: usize, fill: f32) -> Self {
+            Self(
+                vec![[fill; 3]; w],
+                vec![[fill; 3]; w],
+                vec![false; w],
+                vec![fill; w],
+                vec![0; w],
+            )
+        }
+
+        fn row(&mut self) -> RowOut<'_> {
+            RowOut {
+                normal: &mut self.0,
+                albedo: &mut self.1,
+                mask: &mut self.2,
+                conf: &mut self.3,
+                inl: &mut self.4,
+                counts: PassCounts::default(),
+            }
+        }
+    }
+
     #[test]
     fn refused_pixels_leave_the_row_as_it_was() {
-        let (mut n, mut a, mut m, mut c, mut i) = ([[0.0; 3]; 2], [[0.0; 3]; 2], [false; 2], [0.0; 2], [0u16; 2]);
-        let mut row = RowOut {
-            normal: &mut n,
-            albedo: &mut a,
-            mask: &mut m,
-            conf: &mut c,
-            inl: &mut i,
-            counts: PassCounts::default(),
-        };
+        let mut bufs = Bufs::new(2, 0.0);
+        let mut row = bufs.row();
         row.put(0, &PixelResult::masked());
         let solved = PixelResult {
             normal: Some([0.0, 0.0, 1.0]),
@@ -230,9 +250,10 @@ mod tests {
                 repaired: 0
             }
         );
+        let Bufs(n, a, m, c, i) = bufs;
         assert_eq!(
-            (m, n[1], a[1], c[1], i[1]),
-            ([false, true], [0.0, 0.0, 1.0], [0.5; 3], 0.9, 12)
+            (&m[..], n[1], a[1], c[1], i[1]),
+            (&[false, true][..], [0.0, 0.0, 1.0], [0.5; 3], 0.9, 12)
         );
         assert_eq!((n[0], c[0], i[0]), ([0.0; 3], 0.0, 0));
     }
@@ -253,22 +274,8 @@ mod tests {
         let inliers: [u16; L] = std::array::from_fn(|l| 3 + l as u16);
         let mut rows = Vec::new();
         for fast in [false, true] {
-            let w = L + 5;
-            let (mut n, mut a, mut m, mut c, mut i) = (
-                vec![[-1.0; 3]; w],
-                vec![[-1.0; 3]; w],
-                vec![false; w],
-                vec![-1.0; w],
-                vec![0u16; w],
-            );
-            let mut row = RowOut {
-                normal: &mut n,
-                albedo: &mut a,
-                mask: &mut m,
-                conf: &mut c,
-                inl: &mut i,
-                counts: PassCounts::default(),
-            };
+            let mut bufs = Bufs::new(L + 5, -1.0);
+            let mut row = bufs.row();
             let keep = [true; L];
             if fast {
                 row.put_block::<true>(2, &keep, &normal, &albedo, &conf, &inliers);
@@ -276,10 +283,10 @@ mod tests {
                 row.put_block::<false>(2, &keep, &normal, &albedo, &conf, &inliers);
             }
             assert_eq!(row.counts.solved, L);
-            rows.push((n, a, m, c, i));
+            rows.push(bufs);
         }
         assert_eq!(rows[0], rows[1]);
-        let (n, _, m, _, _) = &rows[1];
+        let Bufs(n, _, m, _, _) = &rows[1];
         assert_eq!(n[2 + 3], [3.5, 13.5, 23.5]);
         assert!(!m[1] && m[2] && m[2 + L - 1] && !m[2 + L]);
     }
