@@ -54,8 +54,10 @@ pub struct LsLights {
 struct Wide {
     j: usize,
     theta: f32,
-    dir: [f32; 3],
-    inv: [f32; 3],
+    /// The direction and 1/intensity per channel, stored pre-broadcast (see
+    /// [`Splat`]): with a broadcast each, the test of a light took 14 instructions, not 11.
+    dir: [Splat; 3],
+    inv: [Splat; 3],
 }
 
 impl LsLights {
@@ -109,8 +111,8 @@ impl LsLights {
                 Wide {
                     j,
                     theta: c.clamp(-1.0, 1.0).acos() as f32,
-                    dir: dir[j],
-                    inv: inv[j],
+                    dir: dir[j].map(Splat::new),
+                    inv: inv[j].map(Splat::new),
                 }
             })
             .collect();
@@ -295,24 +297,25 @@ macro_rules! behind_lights {
             let z = _mm256_setzero_ps();
             let [nx, ny, nz] = [from_lanes(nv[0]), from_lanes(nv[1]), from_lanes(nv[2])];
             let (mut cr, mut cg, mut cb, mut cd) = (z, z, z, z);
-            for &Wide { j, dir: d, inv, .. } in lights {
+            for w in lights {
+                let (d, inv) = (&w.dir, &w.inv);
                 let dot = _mm256_fmadd_ps(
-                    _mm256_set1_ps(d[2]),
+                    from_lanes(d[2].0),
                     nz,
-                    _mm256_fmadd_ps(_mm256_set1_ps(d[1]), ny, _mm256_mul_ps(_mm256_set1_ps(d[0]), nx)),
+                    _mm256_fmadd_ps(from_lanes(d[1].0), ny, _mm256_mul_ps(from_lanes(d[0].0), nx)),
                 );
                 let behind = _mm256_min_ps(dot, z);
                 if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(behind, z)) & live == 0 {
                     continue;
                 }
-                let Some(block) = srcs.get(j).and_then(|&(s, _)| rgb_block(s, p0 * 3)) else {
+                let Some(block) = srcs.get(w.j).and_then(|&(s, _)| rgb_block(s, p0 * 3)) else {
                     continue;
                 };
                 let [xr, xg, xb] = rgb_avx2(block);
                 cd = _mm256_fmadd_ps(behind, behind, cd);
-                cr = _mm256_fmadd_ps(behind, _mm256_mul_ps(xr, _mm256_set1_ps(inv[0])), cr);
-                cg = _mm256_fmadd_ps(behind, _mm256_mul_ps(xg, _mm256_set1_ps(inv[1])), cg);
-                cb = _mm256_fmadd_ps(behind, _mm256_mul_ps(xb, _mm256_set1_ps(inv[2])), cb);
+                cr = _mm256_fmadd_ps(behind, _mm256_mul_ps(xr, from_lanes(inv[0].0)), cr);
+                cg = _mm256_fmadd_ps(behind, _mm256_mul_ps(xg, from_lanes(inv[1].0)), cg);
+                cb = _mm256_fmadd_ps(behind, _mm256_mul_ps(xb, from_lanes(inv[2].0)), cb);
             }
             [to_lanes(cr), to_lanes(cg), to_lanes(cb), to_lanes(cd)]
         }
@@ -334,16 +337,16 @@ fn behind_portable<const FMA: bool>(
     nv: [F8; 3],
 ) -> [F8; 4] {
     let mut c = [ZF; 4];
-    for &Wide { j, dir: d, inv, .. } in lights {
-        let d = [F8::splat(d[0]), F8::splat(d[1]), F8::splat(d[2])];
+    for w in lights {
+        let d = [F8(w.dir[0].0), F8(w.dir[1].0), F8(w.dir[2].0)];
         let behind = dot3::<FMA>(nv, d[0], d[1], d[2]).min(ZF);
         if behind.0.iter().all(|&b| b >= 0.0) {
             continue;
         }
-        let x = sample::<FMA>(srcs, j, p0, lanes);
+        let x = sample::<FMA>(srcs, w.j, p0, lanes);
         c[3] = behind.mad::<FMA>(behind, c[3]);
         for ch in 0..3 {
-            c[ch] = behind.mad::<FMA>(x[ch] * F8::splat(inv[ch]), c[ch]);
+            c[ch] = behind.mad::<FMA>(x[ch] * F8(w.inv[ch].0), c[ch]);
         }
     }
     c
@@ -454,13 +457,13 @@ pub fn solve<const FMA: bool>(
         // the albedo sums.
         let ax = [F8::splat(ll.axis[0]), F8::splat(ll.axis[1]), F8::splat(ll.axis[2])];
         let facing = dot3::<FMA>(ax, nv[0], nv[1], nv[2]);
+        // Branch-free over the lanes, as the loops between the passes are.
         let mut live = 0i32;
         let mut least = 1.0f32;
         for l in 0..lanes {
-            if ok[l] && facing.0[l] < ll.min_cos {
-                live |= 1 << l;
-                least = least.min(facing.0[l]);
-            }
+            let near_edge = ok[l] & (facing.0[l] < ll.min_cos);
+            live |= i32::from(near_edge) << l;
+            least = if near_edge { least.min(facing.0[l]) } else { least };
         }
         if live != 0 {
             // The lights wider than 90° − φ of the most tilted normal (a margin for the
@@ -511,8 +514,9 @@ pub fn solve<const FMA: bool>(
         }
         let inliers = k.min(usize::from(u16::MAX)) as u16;
         let mut keep = [false; L];
+        let (want, enough) = (&want[p0..p0 + lanes], k >= 3);
         for l in 0..lanes {
-            keep[l] = want[p0 + l] & ok[l] & (den.0[l] > 1e-12) & (k >= 3);
+            keep[l] = want[l] & ok[l] & (den.0[l] > 1e-12) & enough;
         }
         let nv = [nv[0].0, nv[1].0, nv[2].0];
         let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
