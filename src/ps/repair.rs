@@ -246,7 +246,10 @@ mod tests {
     use proptest::prelude::*;
 
     /// A field of normals tilted a few degrees at random, with some pixels masked and
-    /// some flipped far from their neighbours.
+    /// some flipped far from their neighbours. Each component is a multiple of 2⁻¹⁰, so
+    /// that any sum of nine is exact in f32 whatever its order: the scan and the
+    /// per-pixel test then see the same sums, and no pixel can sit on a threshold that
+    /// rounding decides.
     fn field(w: usize, h: usize, seed: u64) -> Rgbn {
         let mut r = Rgbn::empty(w, h);
         let mut s = seed | 1;
@@ -260,7 +263,7 @@ mod tests {
             let (u, v, kind) = (next() - 0.5, next() - 0.5, next());
             let tilt = if kind < 0.1 { 1.2 } else { 0.15 };
             let n = geom::normalize([tilt * u, tilt * v, 1.0]).unwrap();
-            r.normal[i] = n.map(|x| x as f32);
+            r.normal[i] = n.map(|x| ((x * 1024.0).round() / 1024.0) as f32);
             r.mask[i] = kind > 0.03;
         }
         r
@@ -268,7 +271,7 @@ mod tests {
 
     proptest! {
         /// The sliding-window scan flags exactly the pixels the per-pixel test flags, with
-        /// the same neighbours' mean (to rounding: the sums run in another order).
+        /// the same neighbours' mean.
         #[test]
         fn row_scan_matches_the_per_pixel_test(w in 3usize..40, h in 3usize..12, seed in any::<u64>()) {
             let r = field(w, h, seed);
@@ -279,12 +282,21 @@ mod tests {
             }
             let each: Vec<(usize, Vec3)> =
                 (0..w * h).filter_map(|i| speckle(&r, i, cos).map(|m| (i, m))).collect();
-            prop_assert_eq!(scan.len(), each.len());
-            for ((i, m), (j, e)) in scan.iter().zip(&each) {
-                prop_assert_eq!(i, j);
-                prop_assert!(geom::dot(*m, *e) > 1.0 - 1e-9);
-            }
+            prop_assert_eq!(scan, each);
         }
+    }
+
+    /// The random fields of the proptest do hold speckles for it to find.
+    #[test]
+    fn the_random_fields_hold_speckles() {
+        let cos = SPECKLE_DEG.to_radians().cos() as f32;
+        let found: usize = (0..20u64)
+            .map(|seed| {
+                let r = field(40, 12, seed);
+                (0..40 * 12).filter(|&i| speckle(&r, i, cos).is_some()).count()
+            })
+            .sum();
+        assert!(found >= 100, "{found}");
     }
 
     #[test]
