@@ -1078,10 +1078,18 @@ mod tests {
 
     /// The lane-wise solvers (AVX2 + FMA where the CPU has them, and the portable ones)
     /// give the per-pixel reference's answers on a stack with shadows, speculars and
-    /// clipping, row widths that leave partial tiles and blocks included.
+    /// clipping, row widths that leave partial tiles and blocks included. The second
+    /// stack's rows span three of ls's chunks (the last partial), and its 33 lights
+    /// end in a group of one.
     #[test]
     fn lanes_match_the_per_pixel_reference() {
-        let (stack, lights) = synth::stack(83, 41, 20, 3).unwrap();
+        for (w, h, k) in [(83, 41, 20), (301, 9, 33)] {
+            lanes_match_on(w, h, k);
+        }
+    }
+
+    fn lanes_match_on(w: usize, h: usize, k: usize) {
+        let (stack, lights) = synth::stack(w, h, k, 3).unwrap();
         let rows = light_rows(&stack, &lights).unwrap();
         for method in [Method::Ls, Method::Robust] {
             let pass = Pass {

@@ -25,6 +25,14 @@ use crate::stack::Stack;
 /// How far ahead of the block being solved each frame's samples are fetched, in pixels.
 const PREFETCH_PX: usize = 64;
 
+/// How many lights' samples are summed over a chunk of the row before the next ones.
+/// Eight frames read in turn stream at the memory's full rate; 32 do not.
+const GROUP: usize = 8;
+
+/// The pixels of a row summed together, one [`GROUP`] of lights at a time (their sums
+/// stay in L1: 16 blocks of 11 vectors).
+const CHUNK_PX: usize = 16 * L;
+
 /// Per-light constants of the one-pass solve: the grey weights `LUMA_c / e_c` (3) and
 /// `l_j / e_c` per channel (9).
 const NC: usize = 12;
@@ -238,15 +246,16 @@ macro_rules! block_sums {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        fn $name(srcs: &[(&[u16], usize)], shortest: usize, consts: &[[Splat; NC]], p0: usize) -> Sums {
+        fn $name(srcs: &[(&[u16], usize)], shortest: usize, consts: &[[Splat; NC]], p0: usize, acc: &mut Sums) {
             use super::lanes::{check_block, from_lanes, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
-            let z = _mm256_setzero_ps();
             let one = _mm256_set1_ps(1.0);
-            let (mut g2, mut gmax) = (z, z);
-            let (mut rx, mut ry, mut rz) = (z, z, z);
-            let (mut gx, mut gy, mut gz) = (z, z, z);
-            let (mut bx, mut by, mut bz) = (z, z, z);
+            // Written out, not with a closure (see `lanes::rgb_avx2`).
+            let f = from_lanes;
+            let (mut rx, mut ry, mut rz) = (f(acc[0]), f(acc[1]), f(acc[2]));
+            let (mut gx, mut gy, mut gz) = (f(acc[3]), f(acc[4]), f(acc[5]));
+            let (mut bx, mut by, mut bz) = (f(acc[6]), f(acc[7]), f(acc[8]));
+            let (mut g2, mut gmax) = (f(acc[9]), f(acc[10]));
             check_block(p0 * 3, shortest);
             for (&(s, _), c) in srcs.iter().zip(consts) {
                 prefetch(s, (p0 + PREFETCH_PX) * 3);
@@ -277,7 +286,7 @@ macro_rules! block_sums {
             }
             // Written out, not with an array `map` (see `lanes::rgb_avx2`).
             let t = to_lanes;
-            [t(rx), t(ry), t(rz), t(gx), t(gy), t(gz), t(bx), t(by), t(bz), t(g2), t(gmax)]
+            *acc = [t(rx), t(ry), t(rz), t(gx), t(gy), t(gz), t(bx), t(by), t(bz), t(g2), t(gmax)];
         }
     };
 }
@@ -379,147 +388,208 @@ pub fn solve<const FMA: bool>(
     let shortest = super::lanes::shortest(srcs.iter().map(|&(s, _)| s));
     #[cfg(target_arch = "x86_64")]
     let avx512 = FMA && super::lanes::avx512_available();
-    for p0 in (0..n).step_by(L) {
-        let lanes = (n - p0).min(L);
-        if !want[p0..p0 + lanes].iter().any(|&v| v) {
-            continue;
+    // The samples are summed a chunk of the row at a time, [`GROUP`] lights at a
+    // time: with every light's frame read for each block in turn, 32 frames each gave
+    // 48 bytes per visit, and the memory system served them at about half the rate of
+    // a plain stream (see `docs/solver.md`).
+    for c0 in (0..n).step_by(CHUNK_PX) {
+        let blocks = (c0..n.min(c0 + CHUNK_PX)).step_by(L);
+        let mut acc = [[Z; 11]; CHUNK_PX / L];
+        let mut wanted = [false; CHUNK_PX / L];
+        let mut simd = [false; CHUNK_PX / L];
+        for (b, p0) in blocks.clone().enumerate() {
+            let lanes = (n - p0).min(L);
+            wanted[b] = want[p0..p0 + lanes].iter().any(|&v| v);
+            simd[b] = wanted[b] && FMA && rgb && lanes == L && cfg!(target_arch = "x86_64");
+            if wanted[b] && !simd[b] {
+                acc[b] = sums::<FMA>(&srcs, &ll.consts, p0, lanes);
+            }
         }
-        let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = if FMA && lanes == L && rgb {
-            #[cfg(target_arch = "x86_64")]
-            {
+        #[cfg(target_arch = "x86_64")]
+        for g0 in (0..k).step_by(GROUP) {
+            let g = g0..(g0 + GROUP).min(k);
+            let (s, c) = (&srcs[g.clone()], &ll.consts[g]);
+            for (b, p0) in blocks.clone().enumerate() {
+                if !simd[b] {
+                    continue;
+                }
                 // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2`, which
-                // runs after a run-time AVX2 + FMA check.
+                // runs after a run-time AVX2 + FMA check (`simd` needs `FMA`).
                 // `sums_avx512` only where the CPU has AVX-512F and VL (checked above).
                 #[allow(unsafe_code)]
                 unsafe {
                     if avx512 {
-                        sums_avx512(&srcs, shortest, &ll.consts, p0)
+                        sums_avx512(s, shortest, c, p0, &mut acc[b]);
                     } else {
-                        sums_avx2(&srcs, shortest, &ll.consts, p0)
+                        sums_avx2(s, shortest, c, p0, &mut acc[b]);
                     }
                 }
             }
-            #[cfg(not(target_arch = "x86_64"))]
-            sums::<FMA>(&srcs, &ll.consts, p0, lanes)
-        } else {
-            sums::<FMA>(&srcs, &ll.consts, p0, lanes)
-        };
-        let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = [
-            F8(rx),
-            F8(ry),
-            F8(rz),
-            F8(gx),
-            F8(gy),
-            F8(gz),
-            F8(bx),
-            F8(by),
-            F8(bz),
-            F8(g2),
-            F8(gmax),
-        ];
-        let acc = [[rx, ry, rz], [gx, gy, gz], [bx, by, bz]];
-        // b = (LᵀL)⁻¹ Σ g·l_j, with Σ g·l_j = Σ_c LUMA_c·A_c; then what the clip takes out.
-        let luma = [F8::splat(LUMA[0]), F8::splat(LUMA[1]), F8::splat(LUMA[2])];
-        let gl = [
-            dot3::<FMA>(luma, acc[0][0], acc[1][0], acc[2][0]),
-            dot3::<FMA>(luma, acc[0][1], acc[1][1], acc[2][1]),
-            dot3::<FMA>(luma, acc[0][2], acc[1][2], acc[2][2]),
-        ];
-        let mut pb = sym_mul::<FMA>(&ll.m_inv, gl);
-        if gmax.0.iter().any(|&v| v > 1.0) {
-            let c = clipped::<FMA>(&srcs, ll, p0, lanes);
-            pb = [pb[0] - c[0], pb[1] - c[1], pb[2] - c[2]];
         }
-        // The unit normal per lane; a lane with no light on it (Σ g² = 0) or no normal
-        // is refused. Branch-free over the lanes (`&`, selects), so it vectorises.
-        let rho2 = dot3::<FMA>(pb, pb[0], pb[1], pb[2]);
-        let mut inv_rho = Z;
-        let mut ok = [false; L];
-        for l in 0..L {
-            let r = rho2.0[l].sqrt();
-            let good = (g2.0[l] > 0.0) & (r > 0.0) & (r < f32::INFINITY);
-            ok[l] = good;
-            inv_rho[l] = if good { 1.0 / r } else { 0.0 };
-        }
-        let ir = F8(inv_rho);
-        // Written out, not with array `map`s: in the large kernel functions the compiler
-        // may leave a closure out of line, compiled without FMA (a call to `fmaf` per
-        // multiply-add).
-        let nv = [pb[0] * ir, pb[1] * ir, pb[2] * ir];
-        let mut num = [
-            dot3::<FMA>(nv, acc[0][0], acc[0][1], acc[0][2]),
-            dot3::<FMA>(nv, acc[1][0], acc[1][1], acc[1][2]),
-            dot3::<FMA>(nv, acc[2][0], acc[2][1], acc[2][2]),
-        ];
-        let mut den = quad::<FMA>(&ll.m, nv);
-        let res2 = (g2 - quad::<FMA>(&ll.m, pb)).max(ZF);
-        // Lanes whose normal may face away from some light: take those lights out of
-        // the albedo sums.
-        let ax = [F8::splat(ll.axis[0]), F8::splat(ll.axis[1]), F8::splat(ll.axis[2])];
-        let facing = dot3::<FMA>(ax, nv[0], nv[1], nv[2]);
-        // Branch-free over the lanes, as the loops between the passes are.
-        let mut live = 0i32;
-        let mut least = 1.0f32;
-        for l in 0..lanes {
-            let near_edge = ok[l] & (facing.0[l] < ll.min_cos);
-            live |= i32::from(near_edge) << l;
-            least = if near_edge { least.min(facing.0[l]) } else { least };
-        }
-        if live != 0 {
-            // The lights wider than 90° − φ of the most tilted normal (a margin for the
-            // f32 normal), widest first.
-            let limit = std::f32::consts::FRAC_PI_2 - least.clamp(-1.0, 1.0).acos() - 1e-3;
-            let lights = &ll.wide[..ll.wide.partition_point(|w| w.theta > limit)];
-            let mut fix = None;
-            #[cfg(target_arch = "x86_64")]
-            if FMA && lanes == L && rgb {
-                let nvv = [nv[0].0, nv[1].0, nv[2].0];
-                // SAFETY: as for the block sums above.
-                #[allow(unsafe_code)]
-                unsafe {
-                    fix = Some(if avx512 {
-                        behind_avx512(&srcs, lights, p0, nvv, live)
-                    } else {
-                        behind_avx2(&srcs, lights, p0, nvv, live)
-                    });
-                }
+        for (b, p0) in blocks.enumerate() {
+            if wanted[b] {
+                let lanes = (n - p0).min(L);
+                #[cfg(target_arch = "x86_64")]
+                let fast = FMA && lanes == L && rgb;
+                #[cfg(not(target_arch = "x86_64"))]
+                let fast = false;
+                let at = Block {
+                    p0,
+                    lanes,
+                    fast,
+                    avx512,
+                };
+                finish::<FMA>(&srcs, ll, at, acc[b], &want[p0..p0 + lanes], col0, out);
             }
-            let [cr, cg, cb, cd] = match fix {
-                Some([r, g, b, d]) => [F8(r), F8(g), F8(b), F8(d)],
-                None => behind_portable::<FMA>(&srcs, lights, p0, lanes, nv),
-            };
-            // The corrections are Σ b·x̃ and Σ b² over the lights behind (b = n·l < 0).
-            den = den - cd;
-            num = [num[0] - cr, num[1] - cg, num[2] - cb];
         }
-        // The finish of `block::results`: albedo, and confidence from the
-        // relative rms residual (every light is an inlier of `ls`).
-        let mut inv_den = Z;
-        for l in 0..L {
-            let d = den.0[l];
-            inv_den[l] = if d > 1e-12 { 1.0 / d } else { 0.0 };
-        }
-        let inv_den = F8(inv_den);
-        let albedo = [
-            (num[0] * inv_den).max(ZF),
-            (num[1] * inv_den).max(ZF),
-            (num[2] * inv_den).max(ZF),
-        ];
-        let coverage = (k as f32 / 6.0).min(1.0);
-        let inv_k = 1.0 / k as f32;
-        let mut conf = Z;
-        for l in 0..L {
-            let rel_rms = (res2.0[l] * inv_k).sqrt() * inv_rho[l];
-            conf[l] = (1.0 - rel_rms * 5.0).clamp(0.0, 1.0) * coverage;
-        }
-        let inliers = k.min(usize::from(u16::MAX)) as u16;
-        let mut keep = [false; L];
-        let (want, enough) = (&want[p0..p0 + lanes], k >= 3);
-        for l in 0..lanes {
-            keep[l] = want[l] & ok[l] & (den.0[l] > 1e-12) & enough;
-        }
-        let nv = [nv[0].0, nv[1].0, nv[2].0];
-        let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
-        out.put_block::<FMA>(col0 + p0, &keep[..lanes], &nv, &albedo, &conf, &[inliers; L]);
     }
+}
+
+/// Where [`finish`] works: block `p0` of the row segment, `lanes` real pixels; `fast`:
+/// a full RGB block on the AVX2 kernels (and `avx512`: with AVX-512 as well).
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    p0: usize,
+    lanes: usize,
+    fast: bool,
+    avx512: bool,
+}
+
+/// A block's normal, albedo and confidence from its [`Sums`], into column `col0 + p0` of
+/// `out` where `want` (the block's lanes).
+#[inline(always)]
+fn finish<const FMA: bool>(
+    srcs: &[(&[u16], usize)],
+    ll: &LsLights,
+    at: Block,
+    sums: Sums,
+    want: &[bool],
+    col0: usize,
+    out: &mut RowOut<'_>,
+) {
+    let Block {
+        p0,
+        lanes,
+        fast,
+        avx512,
+    } = at;
+    let k = ll.len();
+    let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = sums;
+    let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = [
+        F8(rx),
+        F8(ry),
+        F8(rz),
+        F8(gx),
+        F8(gy),
+        F8(gz),
+        F8(bx),
+        F8(by),
+        F8(bz),
+        F8(g2),
+        F8(gmax),
+    ];
+    let acc = [[rx, ry, rz], [gx, gy, gz], [bx, by, bz]];
+    // b = (LᵀL)⁻¹ Σ g·l_j, with Σ g·l_j = Σ_c LUMA_c·A_c; then what the clip takes out.
+    let luma = [F8::splat(LUMA[0]), F8::splat(LUMA[1]), F8::splat(LUMA[2])];
+    let gl = [
+        dot3::<FMA>(luma, acc[0][0], acc[1][0], acc[2][0]),
+        dot3::<FMA>(luma, acc[0][1], acc[1][1], acc[2][1]),
+        dot3::<FMA>(luma, acc[0][2], acc[1][2], acc[2][2]),
+    ];
+    let mut pb = sym_mul::<FMA>(&ll.m_inv, gl);
+    if gmax.0.iter().any(|&v| v > 1.0) {
+        let c = clipped::<FMA>(srcs, ll, p0, lanes);
+        pb = [pb[0] - c[0], pb[1] - c[1], pb[2] - c[2]];
+    }
+    // The unit normal per lane; a lane with no light on it (Σ g² = 0) or no normal
+    // is refused. Branch-free over the lanes (`&`, selects), so it vectorises.
+    let rho2 = dot3::<FMA>(pb, pb[0], pb[1], pb[2]);
+    let mut inv_rho = Z;
+    let mut ok = [false; L];
+    for l in 0..L {
+        let r = rho2.0[l].sqrt();
+        let good = (g2.0[l] > 0.0) & (r > 0.0) & (r < f32::INFINITY);
+        ok[l] = good;
+        inv_rho[l] = if good { 1.0 / r } else { 0.0 };
+    }
+    let ir = F8(inv_rho);
+    // Written out, not with array `map`s: in the large kernel functions the compiler
+    // may leave a closure out of line, compiled without FMA (a call to `fmaf` per
+    // multiply-add).
+    let nv = [pb[0] * ir, pb[1] * ir, pb[2] * ir];
+    let mut num = [
+        dot3::<FMA>(nv, acc[0][0], acc[0][1], acc[0][2]),
+        dot3::<FMA>(nv, acc[1][0], acc[1][1], acc[1][2]),
+        dot3::<FMA>(nv, acc[2][0], acc[2][1], acc[2][2]),
+    ];
+    let mut den = quad::<FMA>(&ll.m, nv);
+    let res2 = (g2 - quad::<FMA>(&ll.m, pb)).max(ZF);
+    // Lanes whose normal may face away from some light: take those lights out of
+    // the albedo sums.
+    let ax = [F8::splat(ll.axis[0]), F8::splat(ll.axis[1]), F8::splat(ll.axis[2])];
+    let facing = dot3::<FMA>(ax, nv[0], nv[1], nv[2]);
+    // Branch-free over the lanes, as the loops between the passes are.
+    let mut live = 0i32;
+    let mut least = 1.0f32;
+    for l in 0..lanes {
+        let near_edge = ok[l] & (facing.0[l] < ll.min_cos);
+        live |= i32::from(near_edge) << l;
+        least = if near_edge { least.min(facing.0[l]) } else { least };
+    }
+    if live != 0 {
+        // The lights wider than 90° − φ of the most tilted normal (a margin for the
+        // f32 normal), widest first.
+        let limit = std::f32::consts::FRAC_PI_2 - least.clamp(-1.0, 1.0).acos() - 1e-3;
+        let lights = &ll.wide[..ll.wide.partition_point(|w| w.theta > limit)];
+        let mut fix = None;
+        #[cfg(target_arch = "x86_64")]
+        if fast {
+            let nvv = [nv[0].0, nv[1].0, nv[2].0];
+            // SAFETY: as for the block sums above.
+            #[allow(unsafe_code)]
+            unsafe {
+                fix = Some(if avx512 {
+                    behind_avx512(srcs, lights, p0, nvv, live)
+                } else {
+                    behind_avx2(srcs, lights, p0, nvv, live)
+                });
+            }
+        }
+        let [cr, cg, cb, cd] = match fix {
+            Some([r, g, b, d]) => [F8(r), F8(g), F8(b), F8(d)],
+            None => behind_portable::<FMA>(srcs, lights, p0, lanes, nv),
+        };
+        // The corrections are Σ b·x̃ and Σ b² over the lights behind (b = n·l < 0).
+        den = den - cd;
+        num = [num[0] - cr, num[1] - cg, num[2] - cb];
+    }
+    // The finish of `block::results`: albedo, and confidence from the
+    // relative rms residual (every light is an inlier of `ls`).
+    let mut inv_den = Z;
+    for l in 0..L {
+        let d = den.0[l];
+        inv_den[l] = if d > 1e-12 { 1.0 / d } else { 0.0 };
+    }
+    let inv_den = F8(inv_den);
+    let albedo = [
+        (num[0] * inv_den).max(ZF),
+        (num[1] * inv_den).max(ZF),
+        (num[2] * inv_den).max(ZF),
+    ];
+    let coverage = (k as f32 / 6.0).min(1.0);
+    let inv_k = 1.0 / k as f32;
+    let mut conf = Z;
+    for l in 0..L {
+        let rel_rms = (res2.0[l] * inv_k).sqrt() * inv_rho[l];
+        conf[l] = (1.0 - rel_rms * 5.0).clamp(0.0, 1.0) * coverage;
+    }
+    let inliers = k.min(usize::from(u16::MAX)) as u16;
+    let mut keep = [false; L];
+    let enough = k >= 3;
+    for l in 0..lanes {
+        keep[l] = want[l] & ok[l] & (den.0[l] > 1e-12) & enough;
+    }
+    let nv = [nv[0].0, nv[1].0, nv[2].0];
+    let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
+    out.put_block::<FMA>(col0 + p0, &keep[..lanes], &nv, &albedo, &conf, &[inliers; L]);
 }
