@@ -1079,7 +1079,7 @@ mod tests {
     /// The lane-wise solvers (AVX2 + FMA where the CPU has them, and the portable ones)
     /// give the per-pixel reference's answers on a stack with shadows, speculars and
     /// clipping, row widths that leave partial tiles and blocks included. The second
-    /// stack's rows span three of ls's chunks (the last partial), and its 33 lights
+    /// stack's rows span two of ls's chunks (the second partial), and its 33 lights
     /// end in a group of one.
     #[test]
     fn lanes_match_the_per_pixel_reference() {

@@ -30,8 +30,8 @@ const PREFETCH_PX: usize = 64;
 const GROUP: usize = 8;
 
 /// The pixels of a row summed together, one [`GROUP`] of lights at a time (their sums
-/// stay in L1: 16 blocks of 11 vectors).
-const CHUNK_PX: usize = 16 * L;
+/// stay in L1: 32 blocks of 11 vectors, 11 KiB).
+const CHUNK_PX: usize = 32 * L;
 
 /// Per-light constants of the one-pass solve: the grey weights `LUMA_c / e_c` (3) and
 /// `l_j / e_c` per channel (9).
@@ -237,19 +237,30 @@ fn clipped<const FMA: bool>(srcs: &[(&[u16], usize)], ll: &LsLights, p0: usize, 
     c
 }
 
-/// [`Sums`] of a full RGB block with explicit vectors, stamped out per instruction set.
+/// The lights `consts` (a [`GROUP`]) added to the [`Sums`] `acc[b]` of full RGB block
+/// `p0 + b·L` wherever `simd[b]`, with explicit vectors, stamped out per instruction set.
 /// The accumulators must stay in registers, or every light waits for the previous one's
 /// store: so they are named vectors (on the lane type the compiler keeps them on the
-/// stack).
+/// stack). A call takes the blocks of a whole chunk: one per block cost 130 instructions
+/// more per group.
 macro_rules! block_sums {
     ($name:ident, $features:literal) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        fn $name(srcs: &[(&[u16], usize)], shortest: usize, consts: &[[Splat; NC]], p0: usize, acc: &mut Sums) {
+        fn $name(
+            srcs: &[(&[u16], usize)],
+            shortest: usize,
+            consts: &[[Splat; NC]],
+            c0: usize,
+            simd: &[bool],
+            sums: &mut [Sums],
+        ) {
             use super::lanes::{check_block, from_lanes, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let one = _mm256_set1_ps(1.0);
+            for (b, (acc, _)) in sums.iter_mut().zip(simd).enumerate().filter(|(_, (_, &s))| s) {
+            let p0 = c0 + b * L;
             // Written out, not with a closure (see `lanes::rgb_avx2`).
             let f = from_lanes;
             let (mut rx, mut ry, mut rz) = (f(acc[0]), f(acc[1]), f(acc[2]));
@@ -287,6 +298,7 @@ macro_rules! block_sums {
             // Written out, not with an array `map` (see `lanes::rgb_avx2`).
             let t = to_lanes;
             *acc = [t(rx), t(ry), t(rz), t(gx), t(gy), t(gz), t(bx), t(by), t(bz), t(g2), t(gmax)];
+            }
         }
     };
 }
@@ -392,16 +404,21 @@ pub fn solve<const FMA: bool>(
     // time: with every light's frame read for each block in turn, 32 frames each gave
     // 48 bytes per visit, and the memory system served them at about half the rate of
     // a plain stream (see `docs/solver.md`).
+    // Set for every wanted block of a chunk before it is read (zeroed here once per
+    // row: zeroed per chunk, the memset was 2.4 M of ls's 18 M instructions at
+    // 256×192×32).
+    let mut acc = [[Z; 11]; CHUNK_PX / L];
     for c0 in (0..n).step_by(CHUNK_PX) {
         let blocks = (c0..n.min(c0 + CHUNK_PX)).step_by(L);
-        let mut acc = [[Z; 11]; CHUNK_PX / L];
         let mut wanted = [false; CHUNK_PX / L];
         let mut simd = [false; CHUNK_PX / L];
         for (b, p0) in blocks.clone().enumerate() {
             let lanes = (n - p0).min(L);
             wanted[b] = want[p0..p0 + lanes].iter().any(|&v| v);
             simd[b] = wanted[b] && FMA && rgb && lanes == L && cfg!(target_arch = "x86_64");
-            if wanted[b] && !simd[b] {
+            if simd[b] {
+                acc[b] = [Z; 11];
+            } else if wanted[b] {
                 acc[b] = sums::<FMA>(&srcs, &ll.consts, p0, lanes);
             }
         }
@@ -409,20 +426,15 @@ pub fn solve<const FMA: bool>(
         for g0 in (0..k).step_by(GROUP) {
             let g = g0..(g0 + GROUP).min(k);
             let (s, c) = (&srcs[g.clone()], &ll.consts[g]);
-            for (b, p0) in blocks.clone().enumerate() {
-                if !simd[b] {
-                    continue;
-                }
-                // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2`, which
-                // runs after a run-time AVX2 + FMA check (`simd` needs `FMA`).
-                // `sums_avx512` only where the CPU has AVX-512F and VL (checked above).
-                #[allow(unsafe_code)]
-                unsafe {
-                    if avx512 {
-                        sums_avx512(s, shortest, c, p0, &mut acc[b]);
-                    } else {
-                        sums_avx2(s, shortest, c, p0, &mut acc[b]);
-                    }
+            // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2`, which
+            // runs after a run-time AVX2 + FMA check (`simd` is false without `FMA`).
+            // `sums_avx512` only where the CPU has AVX-512F and VL (checked above).
+            #[allow(unsafe_code)]
+            unsafe {
+                if avx512 {
+                    sums_avx512(s, shortest, c, c0, &simd, &mut acc);
+                } else {
+                    sums_avx2(s, shortest, c, c0, &simd, &mut acc);
                 }
             }
         }
