@@ -68,6 +68,9 @@ pub struct LaneTile {
     proj: [[V; 3]; BLOCKS],
     gmax: [V; BLOCKS],
     gmin: [V; BLOCKS],
+    /// The one-pass ls's sums over a chunk of a row, kept from row to row (an array on
+    /// the stack was zeroed for every row).
+    ls_acc: ls_lanes::ChunkSums,
 }
 
 impl LaneTile {
@@ -92,6 +95,7 @@ impl LaneTile {
             proj: [[Z; 3]; BLOCKS],
             gmax: [Z; BLOCKS],
             gmin: [Z; BLOCKS],
+            ls_acc: ls_lanes::ChunkSums::default(),
         }
     }
 
@@ -968,7 +972,7 @@ fn run_generic<const FMA: bool>(
     match op {
         Op::Ls => ls_tile::<FMA>(job, t, i0, n, want, slot0, out),
         Op::LsOnePass => match job.ls {
-            Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, i0, n, want, slot0, out),
+            Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, &mut t.ls_acc, i0, n, want, slot0, out),
             None => ls_tile::<FMA>(job, t, i0, n, want, slot0, out),
         },
         Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, pack, out),

@@ -197,6 +197,16 @@ fn grey<const FMA: bool>(c: &[Splat; NC], x: [F8; 3]) -> F8 {
 /// registers with the samples: thirteen spilled two every light.
 type Sums = [V; 11];
 
+/// The [`Sums`] of a chunk's blocks, `CHUNK_PX / L` of them, reused from row to row.
+#[derive(Debug, Clone)]
+pub struct ChunkSums(Vec<Sums>);
+
+impl Default for ChunkSums {
+    fn default() -> Self {
+        Self(vec![[Z; 11]; CHUNK_PX / L])
+    }
+}
+
 /// [`Sums`] of block `p0` (`lanes` real pixels), portable.
 #[inline(always)]
 fn sums<const FMA: bool>(srcs: &[(&[u16], usize)], consts: &[[Splat; NC]], p0: usize, lanes: usize) -> Sums {
@@ -380,6 +390,7 @@ pub fn solve<const FMA: bool>(
     stack: &Stack,
     rows: &LightRows,
     ll: &LsLights,
+    chunk_sums: &mut ChunkSums,
     i0: usize,
     n: usize,
     want: &[bool],
@@ -404,10 +415,8 @@ pub fn solve<const FMA: bool>(
     // time: with every light's frame read for each block in turn, 32 frames each gave
     // 48 bytes per visit, and the memory system served them at about half the rate of
     // a plain stream (see `docs/solver.md`).
-    // Set for every wanted block of a chunk before it is read (zeroed here once per
-    // row: zeroed per chunk, the memset was 2.4 M of ls's 18 M instructions at
-    // 256×192×32).
-    let mut acc = [[Z; 11]; CHUNK_PX / L];
+    // Set for every wanted block of a chunk before it is read.
+    let acc = &mut chunk_sums.0[..];
     for c0 in (0..n).step_by(CHUNK_PX) {
         let blocks = (c0..n.min(c0 + CHUNK_PX)).step_by(L);
         let mut wanted = [false; CHUNK_PX / L];
@@ -432,9 +441,9 @@ pub fn solve<const FMA: bool>(
             #[allow(unsafe_code)]
             unsafe {
                 if avx512 {
-                    sums_avx512(s, shortest, c, c0, &simd, &mut acc);
+                    sums_avx512(s, shortest, c, c0, &simd, acc);
                 } else {
-                    sums_avx2(s, shortest, c, c0, &simd, &mut acc);
+                    sums_avx2(s, shortest, c, c0, &simd, acc);
                 }
             }
         }
