@@ -52,6 +52,8 @@ pub struct LsLights {
     min_cos: f32,
     /// The lights, widest from the axis first (see [`Wide`]).
     wide: Vec<Wide>,
+    /// `cos θ` of each of `wide`, ascending.
+    wide_cos: Vec<f32>,
 }
 
 /// A light as the test for lights behind the surface reads it. A light at angle θ from
@@ -125,8 +127,10 @@ impl LsLights {
             })
             .collect();
         wide.sort_by(|a, b| b.theta.total_cmp(&a.theta));
+        let wide_cos = wide.iter().map(|w| w.theta.cos()).collect();
         Self {
             wide,
+            wide_cos,
             consts,
             pinv: pinv.to_vec(),
             m: m.map(|v| v as f32),
@@ -460,7 +464,7 @@ pub fn solve<const FMA: bool>(
                     fast,
                     avx512,
                 };
-                finish::<FMA>(&srcs, ll, at, acc[b], &want[p0..p0 + lanes], col0, out);
+                finish::<FMA>(&srcs, ll, at, &acc[b], &want[p0..p0 + lanes], col0, out);
             }
         }
     }
@@ -483,7 +487,7 @@ fn finish<const FMA: bool>(
     srcs: &[(&[u16], usize)],
     ll: &LsLights,
     at: Block,
-    sums: Sums,
+    sums: &Sums,
     want: &[bool],
     col0: usize,
     out: &mut RowOut<'_>,
@@ -495,7 +499,7 @@ fn finish<const FMA: bool>(
         avx512,
     } = at;
     let k = ll.len();
-    let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = sums;
+    let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = *sums;
     let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = [
         F8(rx),
         F8(ry),
@@ -525,15 +529,15 @@ fn finish<const FMA: bool>(
     // The unit normal per lane; a lane with no light on it (Σ g² = 0) or no normal
     // is refused. Branch-free over the lanes (`&`, selects), so it vectorises.
     let rho2 = dot3::<FMA>(pb, pb[0], pb[1], pb[2]);
-    let mut inv_rho = Z;
+    let r = rho2.sqrt();
+    // Good where Σ g² > 0 and 0 < r < ∞ (NaN fails every test); then 1/r > 0.
+    let finite = F8::splat(f32::INFINITY).gt_select(r, ONE / r, ZF);
+    let ir = g2.gt_select(ZF, r.gt_select(ZF, finite, ZF), ZF);
+    let inv_rho = ir.0;
     let mut ok = [false; L];
     for l in 0..L {
-        let r = rho2.0[l].sqrt();
-        let good = (g2.0[l] > 0.0) & (r > 0.0) & (r < f32::INFINITY);
-        ok[l] = good;
-        inv_rho[l] = if good { 1.0 / r } else { 0.0 };
+        ok[l] = inv_rho[l] > 0.0;
     }
-    let ir = F8(inv_rho);
     // Written out, not with array `map`s: in the large kernel functions the compiler
     // may leave a closure out of line, compiled without FMA (a call to `fmaf` per
     // multiply-add).
@@ -558,10 +562,17 @@ fn finish<const FMA: bool>(
         least = if near_edge { least.min(facing.0[l]) } else { least };
     }
     if live != 0 {
-        // The lights wider than 90° − φ of the most tilted normal (a margin for the
-        // f32 normal), widest first.
-        let limit = std::f32::consts::FRAC_PI_2 - least.clamp(-1.0, 1.0).acos() - 1e-3;
-        let lights = &ll.wide[..ll.wide.partition_point(|w| w.theta > limit)];
+        // The lights wider than 90° − φ of the most tilted normal (φ = acos(least)),
+        // widest first: cos θ < sin φ, with a margin for the f32 normal that covers
+        // 1e-3 rad (sin(φ + δ) ≤ sin φ + δ), and every light once φ is near 90°. A
+        // count, not a binary search and an `acos`: they were 5% of ls's time.
+        let wide = if least > 1e-3 {
+            let thr = (1.0 - least * least).max(0.0).sqrt() + 1e-3;
+            ll.wide_cos.iter().map(|&c| usize::from(c < thr)).sum()
+        } else {
+            ll.wide.len()
+        };
+        let lights = &ll.wide[..wide];
         let mut fix = None;
         #[cfg(target_arch = "x86_64")]
         if fast {
@@ -586,12 +597,7 @@ fn finish<const FMA: bool>(
     }
     // The finish of `block::results`: albedo, and confidence from the
     // relative rms residual (every light is an inlier of `ls`).
-    let mut inv_den = Z;
-    for l in 0..L {
-        let d = den.0[l];
-        inv_den[l] = if d > 1e-12 { 1.0 / d } else { 0.0 };
-    }
-    let inv_den = F8(inv_den);
+    let inv_den = den.gt_select(F8::splat(1e-12), ONE / den, ZF);
     let albedo = [
         (num[0] * inv_den).max(ZF),
         (num[1] * inv_den).max(ZF),
@@ -599,11 +605,8 @@ fn finish<const FMA: bool>(
     ];
     let coverage = (k as f32 / 6.0).min(1.0);
     let inv_k = 1.0 / k as f32;
-    let mut conf = Z;
-    for l in 0..L {
-        let rel_rms = (res2.0[l] * inv_k).sqrt() * inv_rho[l];
-        conf[l] = (1.0 - rel_rms * 5.0).clamp(0.0, 1.0) * coverage;
-    }
+    let rel_rms = (res2 * F8::splat(inv_k)).sqrt() * ir;
+    let conf = ((ONE - rel_rms * F8::splat(5.0)).max(ZF).min(ONE) * F8::splat(coverage)).0;
     let inliers = k.min(usize::from(u16::MAX)) as u16;
     let mut keep = [false; L];
     let enough = k >= 3;
