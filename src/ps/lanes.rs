@@ -77,6 +77,17 @@ impl F8 {
     }
 }
 
+/// Bit `l` set where `a > b` in lane `l` (false for NaN), so that lane tests combine
+/// with `&` on one integer.
+#[inline(always)]
+pub fn gt_bits(a: F8, b: F8) -> u32 {
+    let mut m = 0u32;
+    for l in 0..L {
+        m |= u32::from(a.0[l] > b.0[l]) << l;
+    }
+    m
+}
+
 impl std::ops::Add for F8 {
     type Output = Self;
     #[inline(always)]

@@ -17,7 +17,7 @@
 //! second pass over their samples, which are still in cache.
 
 use super::kernel::LUMA;
-use super::lanes::{dot3, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
+use super::lanes::{dot3, gt_bits, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::row_out::RowOut;
 use crate::stack::Stack;
@@ -326,7 +326,7 @@ macro_rules! behind_lights {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        fn $name(srcs: &[(&[u16], usize)], lights: &[Wide], p0: usize, nv: [V; 3], live: i32) -> [V; 4] {
+        fn $name(srcs: &[(&[u16], usize)], lights: &[Wide], p0: usize, nv: [V; 3], live: u32) -> [V; 4] {
             use super::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
@@ -340,7 +340,7 @@ macro_rules! behind_lights {
                     _mm256_fmadd_ps(from_lanes(d[1].0), ny, _mm256_mul_ps(from_lanes(d[0].0), nx)),
                 );
                 let behind = _mm256_min_ps(dot, z);
-                if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(behind, z)) & live == 0 {
+                if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(behind, z)).cast_unsigned() & live == 0 {
                     continue;
                 }
                 let Some(block) = srcs.get(w.j).and_then(|&(s, _)| rgb_block(s, p0 * 3)) else {
@@ -533,11 +533,10 @@ fn finish<const FMA: bool>(
     // Good where Σ g² > 0 and 0 < r < ∞ (NaN fails every test); then 1/r > 0.
     let finite = F8::splat(f32::INFINITY).gt_select(r, ONE / r, ZF);
     let ir = g2.gt_select(ZF, r.gt_select(ZF, finite, ZF), ZF);
-    let inv_rho = ir.0;
-    let mut ok = [false; L];
-    for l in 0..L {
-        ok[l] = inv_rho[l] > 0.0;
-    }
+    // The lanes' tests as bit masks: as loops over `[bool; L]` they stayed scalar, 130
+    // instructions a block.
+    let real = if lanes == L { u32::MAX } else { (1 << lanes) - 1 };
+    let ok = gt_bits(ir, ZF) & real;
     // Written out, not with array `map`s: in the large kernel functions the compiler
     // may leave a closure out of line, compiled without FMA (a call to `fmaf` per
     // multiply-add).
@@ -553,15 +552,14 @@ fn finish<const FMA: bool>(
     // the albedo sums.
     let ax = [F8::splat(ll.axis[0]), F8::splat(ll.axis[1]), F8::splat(ll.axis[2])];
     let facing = dot3::<FMA>(ax, nv[0], nv[1], nv[2]);
-    // Branch-free over the lanes, as the loops between the passes are.
-    let mut live = 0i32;
-    let mut least = 1.0f32;
-    for l in 0..lanes {
-        let near_edge = ok[l] & (facing.0[l] < ll.min_cos);
-        live |= i32::from(near_edge) << l;
-        least = if near_edge { least.min(facing.0[l]) } else { least };
-    }
+    let min_cos = F8::splat(ll.min_cos);
+    let live = ok & gt_bits(min_cos, facing);
     if live != 0 {
+        // The least `facing` of the live lanes (the others read as 1).
+        let mut least = 1.0f32;
+        for l in 0..L {
+            least = least.min(if live >> l & 1 == 1 { facing.0[l] } else { 1.0 });
+        }
         // The lights wider than 90° − φ of the most tilted normal (φ = acos(least)),
         // widest first: cos θ < sin φ, with a margin for the f32 normal that covers
         // 1e-3 rad (sin(φ + δ) ≤ sin φ + δ), and every light once φ is near 90°. A
@@ -608,10 +606,18 @@ fn finish<const FMA: bool>(
     let rel_rms = (res2 * F8::splat(inv_k)).sqrt() * ir;
     let conf = ((ONE - rel_rms * F8::splat(5.0)).max(ZF).min(ONE) * F8::splat(coverage)).0;
     let inliers = k.min(usize::from(u16::MAX)) as u16;
+    let mut wanted = 0u32;
+    for (l, &w) in want.iter().enumerate() {
+        wanted |= u32::from(w) << l;
+    }
+    let kept = if k >= 3 {
+        wanted & ok & gt_bits(den, F8::splat(1e-12))
+    } else {
+        0
+    };
     let mut keep = [false; L];
-    let enough = k >= 3;
-    for l in 0..lanes {
-        keep[l] = want[l] & ok[l] & (den.0[l] > 1e-12) & enough;
+    for (l, k) in keep.iter_mut().enumerate() {
+        *k = kept >> l & 1 == 1;
     }
     let nv = [nv[0].0, nv[1].0, nv[2].0];
     let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
