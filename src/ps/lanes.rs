@@ -78,14 +78,36 @@ impl F8 {
 }
 
 /// Bit `l` set where `a > b` in lane `l` (false for NaN), so that lane tests combine
-/// with `&` on one integer.
+/// with `&` on one integer. On x86-64 two SSE compares and their sign masks (baseline
+/// instructions, so the portable kernels have them too): the compiler made the loop a
+/// compare, a flag and a shift per lane, 25 instructions.
 #[inline(always)]
 pub fn gt_bits(a: F8, b: F8) -> u32 {
-    let mut m = 0u32;
-    for l in 0..L {
-        m |= u32::from(a.0[l] > b.0[l]) << l;
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m128, _mm_cmpgt_ps, _mm_movemask_ps};
+        // SAFETY: `[f32; 8]` and two `__m128` have the same size, and every bit pattern
+        // is valid for both; SSE is part of the x86-64 baseline, so every x86-64 CPU
+        // runs the two intrinsics.
+        #[allow(unsafe_code)]
+        let (lo, hi) = unsafe {
+            let a = std::mem::transmute::<V, [__m128; 2]>(a.0);
+            let b = std::mem::transmute::<V, [__m128; 2]>(b.0);
+            (
+                _mm_movemask_ps(_mm_cmpgt_ps(a[0], b[0])),
+                _mm_movemask_ps(_mm_cmpgt_ps(a[1], b[1])),
+            )
+        };
+        (lo | hi << 4).cast_unsigned()
     }
-    m
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut m = 0u32;
+        for l in 0..L {
+            m |= u32::from(a.0[l] > b.0[l]) << l;
+        }
+        m
+    }
 }
 
 impl std::ops::Add for F8 {
@@ -414,4 +436,37 @@ pub fn avx512_available() -> bool {
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx512vl")
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{gt_bits, F8, L};
+    use proptest::prelude::*;
+
+    /// Any f32, with NaN, both zeros and the infinities drawn often.
+    fn lane() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            any::<f32>(),
+            Just(f32::NAN),
+            Just(0.0),
+            Just(-0.0),
+            Just(f32::INFINITY),
+            Just(f32::NEG_INFINITY),
+            -2.0f32..2.0,
+        ]
+    }
+
+    proptest! {
+        /// The mask is the lane-by-lane `>`, bit `l` for lane `l`, NaN never greater.
+        #[test]
+        fn gt_bits_is_the_lane_test(a in prop::array::uniform8(lane()), b in prop::array::uniform8(lane())) {
+            let mut want = 0u32;
+            for l in 0..L {
+                if a[l] > b[l] {
+                    want |= 1 << l;
+                }
+            }
+            prop_assert_eq!(gt_bits(F8(a), F8(b)), want);
+        }
+    }
 }
