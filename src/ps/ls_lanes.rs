@@ -522,7 +522,7 @@ fn finish<const FMA: bool>(
         dot3::<FMA>(luma, acc[0][2], acc[1][2], acc[2][2]),
     ];
     let mut pb = sym_mul::<FMA>(&ll.m_inv, gl);
-    if gmax.0.iter().any(|&v| v > 1.0) {
+    if gt_bits(gmax, ONE) != 0 {
         let c = clipped::<FMA>(srcs, ll, p0, lanes);
         pb = [pb[0] - c[0], pb[1] - c[1], pb[2] - c[2]];
     }
@@ -555,11 +555,10 @@ fn finish<const FMA: bool>(
     let min_cos = F8::splat(ll.min_cos);
     let live = ok & gt_bits(min_cos, facing);
     if live != 0 {
-        // The least `facing` of the live lanes (the others read as 1).
-        let mut least = 1.0f32;
-        for l in 0..L {
-            least = least.min(if live >> l & 1 == 1 { facing.0[l] } else { 1.0 });
-        }
+        // The least `facing` of the live lanes (the others read as 1; lanes past the
+        // block's end have Σ g² = 0, so no normal).
+        let live_facing = ir.gt_select(ZF, min_cos.gt_select(facing, facing, ONE), ONE);
+        let least = live_facing.0.iter().fold(1.0f32, |m, &v| m.min(v));
         // The lights wider than 90° − φ of the most tilted normal (φ = acos(least)),
         // widest first: cos θ < sin φ, with a margin for the f32 normal that covers
         // 1e-3 rad (sin(φ + δ) ≤ sin φ + δ), and every light once φ is near 90°. A
