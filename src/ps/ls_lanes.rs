@@ -274,44 +274,44 @@ macro_rules! block_sums {
             use std::arch::x86_64::*;
             let one = _mm256_set1_ps(1.0);
             for (b, (acc, _)) in sums.iter_mut().zip(simd).enumerate().filter(|(_, (_, &s))| s) {
-            let p0 = c0 + b * L;
-            // Written out, not with a closure (see `lanes::rgb_avx2`).
-            let f = from_lanes;
-            let (mut rx, mut ry, mut rz) = (f(acc[0]), f(acc[1]), f(acc[2]));
-            let (mut gx, mut gy, mut gz) = (f(acc[3]), f(acc[4]), f(acc[5]));
-            let (mut bx, mut by, mut bz) = (f(acc[6]), f(acc[7]), f(acc[8]));
-            let (mut g2, mut gmax) = (f(acc[9]), f(acc[10]));
-            check_block(p0 * 3, shortest);
-            for (&(s, _), c) in srcs.iter().zip(consts) {
-                prefetch(s, (p0 + PREFETCH_PX) * 3);
-                // No call may sit in this loop, not even a cold panic (see
-                // `lanes::rgb_block_unchecked`).
-                // SAFETY: the block ends within the shortest frame (checked above).
-                #[allow(unsafe_code)]
-                let block = unsafe { rgb_block_unchecked(s, p0 * 3) };
-                let [xr, xg, xb] = rgb_avx2(block);
-                macro_rules! k {
-                    ($i:literal) => {
-                        from_lanes(c[$i].0)
-                    };
+                let p0 = c0 + b * L;
+                // Written out, not with a closure (see `lanes::rgb_avx2`).
+                let f = from_lanes;
+                let (mut rx, mut ry, mut rz) = (f(acc[0]), f(acc[1]), f(acc[2]));
+                let (mut gx, mut gy, mut gz) = (f(acc[3]), f(acc[4]), f(acc[5]));
+                let (mut bx, mut by, mut bz) = (f(acc[6]), f(acc[7]), f(acc[8]));
+                let (mut g2, mut gmax) = (f(acc[9]), f(acc[10]));
+                check_block(p0 * 3, shortest);
+                for (&(s, _), c) in srcs.iter().zip(consts) {
+                    prefetch(s, (p0 + PREFETCH_PX) * 3);
+                    // No call may sit in this loop, not even a cold panic (see
+                    // `lanes::rgb_block_unchecked`).
+                    // SAFETY: the block ends within the shortest frame (checked above).
+                    #[allow(unsafe_code)]
+                    let block = unsafe { rgb_block_unchecked(s, p0 * 3) };
+                    let [xr, xg, xb] = rgb_avx2(block);
+                    macro_rules! k {
+                        ($i:literal) => {
+                            from_lanes(c[$i].0)
+                        };
+                    }
+                    let g = _mm256_fmadd_ps(k!(2), xb, _mm256_fmadd_ps(k!(1), xg, _mm256_mul_ps(k!(0), xr)));
+                    gmax = _mm256_max_ps(gmax, g);
+                    let g = _mm256_min_ps(g, one);
+                    g2 = _mm256_fmadd_ps(g, g, g2);
+                    rx = _mm256_fmadd_ps(k!(3), xr, rx);
+                    ry = _mm256_fmadd_ps(k!(4), xr, ry);
+                    rz = _mm256_fmadd_ps(k!(5), xr, rz);
+                    gx = _mm256_fmadd_ps(k!(6), xg, gx);
+                    gy = _mm256_fmadd_ps(k!(7), xg, gy);
+                    gz = _mm256_fmadd_ps(k!(8), xg, gz);
+                    bx = _mm256_fmadd_ps(k!(9), xb, bx);
+                    by = _mm256_fmadd_ps(k!(10), xb, by);
+                    bz = _mm256_fmadd_ps(k!(11), xb, bz);
                 }
-                let g = _mm256_fmadd_ps(k!(2), xb, _mm256_fmadd_ps(k!(1), xg, _mm256_mul_ps(k!(0), xr)));
-                gmax = _mm256_max_ps(gmax, g);
-                let g = _mm256_min_ps(g, one);
-                g2 = _mm256_fmadd_ps(g, g, g2);
-                rx = _mm256_fmadd_ps(k!(3), xr, rx);
-                ry = _mm256_fmadd_ps(k!(4), xr, ry);
-                rz = _mm256_fmadd_ps(k!(5), xr, rz);
-                gx = _mm256_fmadd_ps(k!(6), xg, gx);
-                gy = _mm256_fmadd_ps(k!(7), xg, gy);
-                gz = _mm256_fmadd_ps(k!(8), xg, gz);
-                bx = _mm256_fmadd_ps(k!(9), xb, bx);
-                by = _mm256_fmadd_ps(k!(10), xb, by);
-                bz = _mm256_fmadd_ps(k!(11), xb, bz);
-            }
-            // Written out, not with an array `map` (see `lanes::rgb_avx2`).
-            let t = to_lanes;
-            *acc = [t(rx), t(ry), t(rz), t(gx), t(gy), t(gz), t(bx), t(by), t(bz), t(g2), t(gmax)];
+                // Written out, not with an array `map` (see `lanes::rgb_avx2`).
+                let t = to_lanes;
+                *acc = [t(rx), t(ry), t(rz), t(gx), t(gy), t(gz), t(bx), t(by), t(bz), t(g2), t(gmax)];
             }
         }
     };
@@ -418,8 +418,8 @@ pub fn solve<const FMA: bool>(
     // The samples are summed a chunk of the row at a time, [`GROUP`] lights at a
     // time: with every light's frame read for each block in turn, 32 frames each gave
     // 48 bytes per visit, and the memory system served them at about half the rate of
-    // a plain stream (see `docs/solver.md`).
-    // Set for every wanted block of a chunk before it is read.
+    // a plain stream (see `docs/solver.md`). `acc` is set for every wanted block of a
+    // chunk before it is read.
     let acc = &mut chunk_sums.0[..];
     for c0 in (0..n).step_by(CHUNK_PX) {
         let blocks = (c0..n.min(c0 + CHUNK_PX)).step_by(L);
