@@ -27,7 +27,7 @@ use super::gather_lanes::GatherLights;
 use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
 use super::kernel::LUMA;
 use super::lane_fit::{self, Fit, Unit, D, DZ};
-use super::lanes::{dot3, f8s, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
+use super::lanes::{dot3, f8s, lane_bits, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Products, Weights};
@@ -724,7 +724,8 @@ fn robust_tile<const FMA: bool>(
         }
         out.put_block::<FMA>(
             slot0 + blk * L,
-            &keep[..lanes],
+            lane_bits(&keep[..lanes]),
+            lanes,
             &u.n,
             &res.albedo,
             &res.conf,

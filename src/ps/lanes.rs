@@ -77,6 +77,24 @@ impl F8 {
     }
 }
 
+/// Bit `l` set where `flags[l]` (at most [`L`] flags). A full block's eight flags are
+/// read as one word: each `bool` byte is 0 or 1, and the multiply moves byte `l`'s low
+/// bit to bit `56 + l` with no two partial products on one bit (so no carries); the
+/// loop over the bytes was a load, a shift and an `or` per lane.
+#[inline(always)]
+pub fn lane_bits(flags: &[bool]) -> u32 {
+    if let Ok(full) = <&[bool; L]>::try_from(flags) {
+        let word = u64::from_le_bytes(full.map(u8::from));
+        (word.wrapping_mul(0x0102_0408_1020_4080) >> 56) as u32
+    } else {
+        let mut m = 0u32;
+        for (l, &f) in flags.iter().enumerate().take(L) {
+            m |= u32::from(f) << l;
+        }
+        m
+    }
+}
+
 /// Bit `l` set where `a > b` in lane `l` (false for NaN), so that lane tests combine
 /// with `&` on one integer. On x86-64 two SSE compares and their sign masks (baseline
 /// instructions, so the portable kernels have them too): the compiler made the loop a
@@ -440,7 +458,7 @@ pub fn avx512_available() -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::{gt_bits, F8, L};
+    use super::{gt_bits, lane_bits, F8, L};
     use proptest::prelude::*;
 
     /// Any f32, with NaN, both zeros and the infinities drawn often.
@@ -457,6 +475,16 @@ mod tests {
     }
 
     proptest! {
+        /// The word trick gives the flags' bits, for full blocks and short ones.
+        #[test]
+        fn lane_bits_are_the_flags(flags in prop::collection::vec(any::<bool>(), 0..=L)) {
+            let mut want = 0u32;
+            for (l, &f) in flags.iter().enumerate() {
+                want |= u32::from(f) << l;
+            }
+            prop_assert_eq!(lane_bits(&flags), want);
+        }
+
         /// The mask is the lane-by-lane `>`, bit `l` for lane `l`, NaN never greater.
         #[test]
         fn gt_bits_is_the_lane_test(a in prop::array::uniform8(lane()), b in prop::array::uniform8(lane())) {

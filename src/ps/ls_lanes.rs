@@ -17,7 +17,7 @@
 //! second pass over their samples, which are still in cache.
 
 use super::kernel::LUMA;
-use super::lanes::{dot3, gt_bits, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
+use super::lanes::{dot3, gt_bits, lane_bits, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::row_out::RowOut;
 use crate::stack::Stack;
@@ -52,8 +52,9 @@ pub struct LsLights {
     min_cos: f32,
     /// The lights, widest from the axis first (see [`Wide`]).
     wide: Vec<Wide>,
-    /// `cos θ` of each of `wide`, ascending.
-    wide_cos: Vec<f32>,
+    /// `cos θ` of each of `wide`, ascending, eight to a vector (the last padded with
+    /// +∞, which no threshold exceeds).
+    wide_cos: Vec<V>,
 }
 
 /// A light as the test for lights behind the surface reads it. A light at angle θ from
@@ -127,7 +128,16 @@ impl LsLights {
             })
             .collect();
         wide.sort_by(|a, b| b.theta.total_cmp(&a.theta));
-        let wide_cos = wide.iter().map(|w| w.theta.cos()).collect();
+        let wide_cos = wide
+            .chunks(L)
+            .map(|c| {
+                let mut v = [f32::INFINITY; L];
+                for (o, w) in v.iter_mut().zip(c) {
+                    *o = w.theta.cos();
+                }
+                v
+            })
+            .collect();
         Self {
             wide,
             wide_cos,
@@ -423,15 +433,15 @@ pub fn solve<const FMA: bool>(
     let acc = &mut chunk_sums.0[..];
     for c0 in (0..n).step_by(CHUNK_PX) {
         let blocks = (c0..n.min(c0 + CHUNK_PX)).step_by(L);
-        let mut wanted = [false; CHUNK_PX / L];
+        let mut wanted = [0u32; CHUNK_PX / L];
         let mut simd = [false; CHUNK_PX / L];
         for (b, p0) in blocks.clone().enumerate() {
             let lanes = (n - p0).min(L);
-            wanted[b] = want[p0..p0 + lanes].iter().any(|&v| v);
-            simd[b] = wanted[b] && FMA && rgb && lanes == L && cfg!(target_arch = "x86_64");
+            wanted[b] = lane_bits(&want[p0..p0 + lanes]);
+            simd[b] = wanted[b] != 0 && FMA && rgb && lanes == L && cfg!(target_arch = "x86_64");
             if simd[b] {
                 acc[b] = [Z; 11];
-            } else if wanted[b] {
+            } else if wanted[b] != 0 {
                 acc[b] = sums::<FMA>(&srcs, &ll.consts, p0, lanes);
             }
         }
@@ -452,7 +462,7 @@ pub fn solve<const FMA: bool>(
             }
         }
         for (b, p0) in blocks.enumerate() {
-            if wanted[b] {
+            if wanted[b] != 0 {
                 let lanes = (n - p0).min(L);
                 #[cfg(target_arch = "x86_64")]
                 let fast = FMA && lanes == L && rgb;
@@ -464,7 +474,7 @@ pub fn solve<const FMA: bool>(
                     fast,
                     avx512,
                 };
-                finish::<FMA>(&srcs, ll, at, &acc[b], &want[p0..p0 + lanes], col0, out);
+                finish::<FMA>(&srcs, ll, at, &acc[b], wanted[b], col0, out);
             }
         }
     }
@@ -481,14 +491,14 @@ struct Block {
 }
 
 /// A block's normal, albedo and confidence from its [`Sums`], into column `col0 + p0` of
-/// `out` where `want` (the block's lanes).
+/// `out` where `want` (bit `l` for lane `l`).
 #[inline(always)]
 fn finish<const FMA: bool>(
     srcs: &[(&[u16], usize)],
     ll: &LsLights,
     at: Block,
     sums: &Sums,
-    want: &[bool],
+    want: u32,
     col0: usize,
     out: &mut RowOut<'_>,
 ) {
@@ -564,8 +574,9 @@ fn finish<const FMA: bool>(
         // 1e-3 rad (sin(φ + δ) ≤ sin φ + δ), and every light once φ is near 90°. A
         // count, not a binary search and an `acos`: they were 5% of ls's time.
         let wide = if least > 1e-3 {
-            let thr = (1.0 - least * least).max(0.0).sqrt() + 1e-3;
-            ll.wide_cos.iter().map(|&c| usize::from(c < thr)).sum()
+            // Eight lights to a compare (one at a time it was 79 instructions a block).
+            let thr = F8::splat((1.0 - least * least).max(0.0).sqrt() + 1e-3);
+            ll.wide_cos.iter().map(|&c| gt_bits(thr, F8(c)).count_ones() as usize).sum()
         } else {
             ll.wide.len()
         };
@@ -605,20 +616,12 @@ fn finish<const FMA: bool>(
     let rel_rms = (res2 * F8::splat(inv_k)).sqrt() * ir;
     let conf = ((ONE - rel_rms * F8::splat(5.0)).max(ZF).min(ONE) * F8::splat(coverage)).0;
     let inliers = k.min(usize::from(u16::MAX)) as u16;
-    let mut wanted = 0u32;
-    for (l, &w) in want.iter().enumerate() {
-        wanted |= u32::from(w) << l;
-    }
     let kept = if k >= 3 {
-        wanted & ok & gt_bits(den, F8::splat(1e-12))
+        want & ok & gt_bits(den, F8::splat(1e-12))
     } else {
         0
     };
-    let mut keep = [false; L];
-    for (l, k) in keep.iter_mut().enumerate() {
-        *k = kept >> l & 1 == 1;
-    }
     let nv = [nv[0].0, nv[1].0, nv[2].0];
     let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
-    out.put_block::<FMA>(col0 + p0, &keep[..lanes], &nv, &albedo, &conf, &[inliers; L]);
+    out.put_block::<FMA>(col0 + p0, kept, lanes, &nv, &albedo, &conf, &[inliers; L]);
 }

@@ -50,8 +50,8 @@ impl RowOut<'_> {
         self.put_solved(col, nv, r.albedo, r.confidence, r.inliers, r.iterations);
     }
 
-    /// The pixels `l` of a block (starting at column `col`) where `keep[l]`, none of which
-    /// needed reweighting: the row is sliced once, so the stores carry no bounds checks
+    /// The pixels `l < lanes` of a block (starting at column `col`) where bit `l` of
+    /// `keep` is set, none of which needed reweighting: the row is sliced once, so the stores carry no bounds checks
     /// (stored one by one, each pixel's five checks were about 40 instructions).
     ///
     /// `FMA`: called from the AVX2 kernels, where a block whose every lane is kept is
@@ -61,14 +61,15 @@ impl RowOut<'_> {
     pub fn put_block<const FMA: bool>(
         &mut self,
         col: usize,
-        keep: &[bool],
+        keep: u32,
+        lanes: usize,
         normal: &[V; 3],
         albedo: &[V; 3],
         conf: &V,
         inliers: &[u16; L],
     ) {
         #[cfg(target_arch = "x86_64")]
-        if FMA && keep.len() == L && keep.iter().all(|&k| k) {
+        if FMA && lanes == L && keep == (1 << L) - 1 {
             let r = col..col + L;
             let out = FullBlock {
                 normal: &mut self.normal[r.clone()],
@@ -86,7 +87,7 @@ impl RowOut<'_> {
             self.counts.solved += L;
             return;
         }
-        let n = keep.len().min(L);
+        let n = lanes.min(L);
         let nrm = &mut self.normal[col..col + n];
         let alb = &mut self.albedo[col..col + n];
         let mask = &mut self.mask[col..col + n];
@@ -94,7 +95,7 @@ impl RowOut<'_> {
         let inl = &mut self.inl[col..col + n];
         let mut solved = 0;
         for l in 0..n {
-            if keep[l] {
+            if keep >> l & 1 == 1 {
                 nrm[l] = [normal[0][l], normal[1][l], normal[2][l]];
                 alb[l] = [albedo[0][l], albedo[1][l], albedo[2][l]];
                 mask[l] = true;
@@ -276,11 +277,11 @@ mod tests {
         for fast in [false, true] {
             let mut bufs = Bufs::new(L + 5, -1.0);
             let mut row = bufs.row();
-            let keep = [true; L];
+            let keep = (1 << L) - 1;
             if fast {
-                row.put_block::<true>(2, &keep, &normal, &albedo, &conf, &inliers);
+                row.put_block::<true>(2, keep, L, &normal, &albedo, &conf, &inliers);
             } else {
-                row.put_block::<false>(2, &keep, &normal, &albedo, &conf, &inliers);
+                row.put_block::<false>(2, keep, L, &normal, &albedo, &conf, &inliers);
             }
             assert_eq!(row.counts.solved, L);
             rows.push(bufs);
@@ -289,5 +290,14 @@ mod tests {
         let Bufs(n, _, m, _, _) = &rows[1];
         assert_eq!(n[2 + 3], [3.5, 13.5, 23.5]);
         assert!(!m[1] && m[2] && m[2 + L - 1] && !m[2 + L]);
+        // A partial block stores exactly the lanes whose bits are set, below `lanes`.
+        let mut bufs = Bufs::new(L + 5, -1.0);
+        let mut row = bufs.row();
+        row.put_block::<true>(2, 0b1010_0101, 7, &normal, &albedo, &conf, &inliers);
+        assert_eq!(row.counts.solved, 3);
+        let Bufs(n, _, m, _, _) = &bufs;
+        let stored: Vec<usize> = (0..L + 5).filter(|&c| m[c]).collect();
+        assert_eq!(stored, vec![2, 4, 7]);
+        assert_eq!(n[4], [2.5, 12.5, 22.5]);
     }
 }
