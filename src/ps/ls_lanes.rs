@@ -576,7 +576,10 @@ fn finish<const FMA: bool>(
         let wide = if least > 1e-3 {
             // Eight lights to a compare (one at a time it was 79 instructions a block).
             let thr = F8::splat((1.0 - least * least).max(0.0).sqrt() + 1e-3);
-            ll.wide_cos.iter().map(|&c| gt_bits(thr, F8(c)).count_ones() as usize).sum()
+            ll.wide_cos
+                .iter()
+                .map(|&c| gt_bits(thr, F8(c)).count_ones() as usize)
+                .sum()
         } else {
             ll.wide.len()
         };
