@@ -22,8 +22,9 @@ pub struct BenchArgs {
     pub height: usize,
     #[arg(long, default_value_t = 32)]
     pub lights: usize,
-    /// Timed runs of each; the fastest is reported (the others absorb cache warm-up and
-    /// other processes' noise).
+    /// Rounds: each times the streaming pass and each solver once. The fastest run of
+    /// each is reported, and each solver's ratio to the stream round by round (median
+    /// and least), which on a shared machine follows the neighbours' load less.
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
     /// Which solvers to time: ls, robust or both.
@@ -51,25 +52,59 @@ fn cpu_seconds() -> Option<f64> {
     Some(total / 1e9)
 }
 
-/// Fastest wall time of `n` runs, the CPU time of that run, and its result.
-fn best_of<T>(n: usize, mut f: impl FnMut() -> T) -> (f64, f64, T) {
-    let mut best = (f64::INFINITY, f64::NAN);
-    let mut out = None;
-    for _ in 0..n.max(1) {
-        let c = cpu_seconds();
-        let t = Instant::now();
-        let v = f();
-        let wall = t.elapsed().as_secs_f64();
-        let cpu = match (c, cpu_seconds()) {
-            (Some(a), Some(b)) => b - a,
-            _ => f64::NAN,
-        };
-        if wall < best.0 {
-            best = (wall, cpu);
-        }
-        out = Some(v);
+/// Wall and CPU seconds of one run of `f`, and its result.
+fn timed<T>(f: impl FnOnce() -> T) -> (f64, f64, T) {
+    let c = cpu_seconds();
+    let t = Instant::now();
+    let v = f();
+    let wall = t.elapsed().as_secs_f64();
+    let cpu = match (c, cpu_seconds()) {
+        (Some(a), Some(b)) => b - a,
+        _ => f64::NAN,
+    };
+    (wall, cpu, v)
+}
+
+/// The timings of one stage over the rounds: wall and CPU seconds per round.
+#[derive(Debug, Default)]
+struct Runs {
+    wall: Vec<f64>,
+    cpu: Vec<f64>,
+}
+
+impl Runs {
+    fn push(&mut self, wall: f64, cpu: f64) {
+        self.wall.push(wall);
+        self.cpu.push(cpu);
     }
-    (best.0, best.1, out.expect("at least one run"))
+
+    /// The fastest round's wall time and that round's CPU time.
+    fn best(&self) -> (f64, f64) {
+        let i = (0..self.wall.len())
+            .min_by(|&a, &b| self.wall[a].total_cmp(&self.wall[b]))
+            .expect("at least one round");
+        (self.wall[i], self.cpu[i])
+    }
+
+    /// Median and least of this stage's wall time over the stream's, round by round.
+    fn paired(&self, stream: &Runs) -> (f64, f64) {
+        let mut r: Vec<f64> = self.wall.iter().zip(&stream.wall).map(|(a, b)| a / b).collect();
+        r.sort_by(f64::total_cmp);
+        let n = r.len();
+        let median = if n % 2 == 1 {
+            r[n / 2]
+        } else {
+            0.5 * (r[n / 2 - 1] + r[n / 2])
+        };
+        (median, r[0])
+    }
+}
+
+/// One timed streaming pass into `runs`; its checksum.
+fn stream_once(stack: &rgbn::stack::Stack, runs: &mut Runs) -> u64 {
+    let (wall, cpu, sum) = timed(|| ps::stream::sum_all(stack));
+    runs.push(wall, cpu);
+    sum
 }
 
 pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
@@ -90,7 +125,41 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
     let stack_bytes = stack.sample_bytes() as f64;
     let truth = synth::normals(args.width, args.height);
     let every: Vec<bool> = vec![true; stack.pixels()];
-    let (stream_s, stream_cpu, sum) = best_of(args.repeat, || ps::stream::sum_all(&stack));
+    // The stages run in rounds, the stream and each solver once per round, in
+    // alternating order: on a shared machine the neighbours' load drifts, and a ratio
+    // of two runs taken side by side follows it less than a ratio of two best-of runs
+    // taken minutes apart. Each result is dropped before the next run starts, so the
+    // peak memory is one solve's, not two.
+    let rounds = args.repeat.max(1);
+    let mut stream = Runs::default();
+    let mut solves: Vec<Runs> = methods.iter().map(|_| Runs::default()).collect();
+    let mut sum = 0;
+    let mut quality: Vec<Option<(f64, f64, f64)>> = vec![None; methods.len()];
+    for round in 0..rounds {
+        if round % 2 == 0 {
+            sum = stream_once(&stack, &mut stream);
+        }
+        for (i, &m) in methods.iter().enumerate() {
+            let opts = SolveOptions {
+                method: m,
+                ..Default::default()
+            };
+            let (wall, cpu, res) = timed(|| ps::solve(&stack, &lights, None, &opts));
+            let (rgbn, stats) = res?;
+            solves[i].push(wall, cpu);
+            if round + 1 == rounds {
+                quality[i] = Some((
+                    ps::mean_angular_error(&rgbn, &truth, &every),
+                    stats.reweighted as f64 / stats.pixels as f64,
+                    stats.mean_iterations,
+                ));
+            }
+        }
+        if round % 2 == 1 {
+            sum = stream_once(&stack, &mut stream);
+        }
+    }
+    let (stream_s, stream_cpu) = stream.best();
     let mut out = json!({
         "stage": "solve",
         "width": args.width,
@@ -109,30 +178,55 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
         "stream_checksum": sum,
         "repeat": args.repeat,
     });
-    for m in methods {
+    for ((m, runs), q) in methods.iter().zip(&solves).zip(&quality) {
         let name = match m {
             Method::Ls => "ls",
             Method::Robust => "robust",
         };
-        let opts = SolveOptions {
-            method: m,
-            ..Default::default()
-        };
-        let (secs, cpu, res) = best_of(args.repeat, || ps::solve(&stack, &lights, None, &opts));
-        let (rgbn, stats) = res?;
+        let (secs, cpu) = runs.best();
+        let (paired, paired_min) = runs.paired(&stream);
         out[format!("{name}_s")] = secs.into();
         out[format!("{name}_ns_per_sample")] = (secs * 1e9 / samples).into();
         out[format!("{name}_vs_stream")] = (secs / stream_s).into();
+        out[format!("{name}_vs_stream_paired_median")] = paired.into();
+        out[format!("{name}_vs_stream_paired_min")] = paired_min.into();
         out[format!("{name}_cpu_s")] = cpu.into();
         out[format!("{name}_cpu_ns_per_sample")] = (cpu * 1e9 / samples).into();
         out[format!("{name}_cpu_vs_stream")] = (cpu / stream_cpu).into();
-        out[format!("{name}_normal_mae_deg")] = ps::mean_angular_error(&rgbn, &truth, &every).into();
-        out[format!("{name}_reweighted_fraction")] = (stats.reweighted as f64 / stats.pixels as f64).into();
-        out[format!("{name}_mean_irls_iterations")] = stats.mean_iterations.into();
+        if let Some((mae, reweighted, iterations)) = q {
+            out[format!("{name}_normal_mae_deg")] = (*mae).into();
+            out[format!("{name}_reweighted_fraction")] = (*reweighted).into();
+            out[format!("{name}_mean_irls_iterations")] = (*iterations).into();
+        }
     }
     if let Some(rss) = peak_rss_bytes() {
         out["peak_rss_bytes"] = rss.into();
         out["peak_rss_vs_stack"] = (rss as f64 / stack_bytes).into();
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Runs;
+
+    fn runs(wall: &[f64]) -> Runs {
+        Runs {
+            wall: wall.to_vec(),
+            cpu: wall.iter().map(|w| 2.0 * w).collect(),
+        }
+    }
+
+    /// The paired ratio is taken round by round, not best over best: a stage that was
+    /// slow only while the stream was slow too scores by the ratio of the two.
+    #[test]
+    fn ratios_pair_the_rounds() {
+        let stream = runs(&[1.0, 2.0, 1.0, 4.0]);
+        let solve = runs(&[3.0, 4.0, 3.5, 8.0]);
+        assert_eq!(solve.best(), (3.0, 6.0));
+        // Ratios 3, 2, 3.5, 2: median 2.5, least 2 (best over best would be 3).
+        assert_eq!(solve.paired(&stream), (2.5, 2.0));
+        let odd = runs(&[2.0, 6.0, 3.0]);
+        assert_eq!(odd.paired(&runs(&[1.0, 2.0, 1.0])), (3.0, 2.0));
+    }
 }
