@@ -31,7 +31,7 @@ use super::lanes::{dot3, f8s, lane_bits, load_rgb, prefetch, splats, vs, F8, L, 
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Products, Weights};
-use super::passes::{base_pass, scale_pass, weight_pass, BaseConsts, ScaleConsts, WeightConsts};
+use super::passes::{base_pass, scale_pass, start_scale_pass, weight_pass, BaseConsts, ScaleConsts, WeightConsts};
 use super::pixel::{
     CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR,
     SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
@@ -439,7 +439,13 @@ struct Pending {
     blk: usize,
     lane: usize,
     slot: usize,
+    /// The IRLS start ([`irls_start`]): the scaled normal, its unit normal and albedo,
+    /// whether the weights are the darker half (else every base sample), and the scale.
     b: Vec3,
+    n: [f32; 3],
+    rho: f64,
+    dark: bool,
+    sigma: f32,
     mean: f32,
     floor: f32,
     /// How many base samples it has (phase 1's count over the same test).
@@ -490,11 +496,15 @@ impl Packed {
                 state: [Lane::Idle; L],
                 slot: [0; L],
                 b: [DZ; 3],
-                mean: Z,
                 floor: Z,
                 nbase: Z,
                 redundant: [false; L],
                 iterations: [0; L],
+                sigma: Z,
+                n: [[0.0; 3]; L],
+                rho: DZ,
+                upto: Z,
+                fresh: [false; L],
             },
             grey: p.clone(),
             rgb: [p.clone(), p.clone(), p.clone()],
@@ -505,14 +515,18 @@ impl Packed {
         }
     }
 
-    /// Lane `l` of tile block `blk` needs reweighting.
+    /// Lane `l` of tile block `blk` needs reweighting, from `start`'s lane `l`.
     #[allow(clippy::too_many_arguments)]
-    fn push(&mut self, blk: usize, l: usize, slot: usize, b: Vec3, mean: f32, floor: f32, nbase: f32) {
+    fn push(&mut self, blk: usize, l: usize, slot: usize, start: &Start, mean: f32, floor: f32, nbase: f32) {
         self.pending.push(Pending {
             blk,
             lane: l,
             slot,
-            b,
+            b: start.fit.lane(l),
+            n: start.unit.lane(l),
+            rho: start.unit.rho[l],
+            dark: start.dark[l],
+            sigma: start.sigma[l],
             mean,
             floor,
             nbase,
@@ -548,6 +562,9 @@ impl Packed {
         let (src_r, src_gr, src_b) = (&src_r[r.clone()][..k], &src_gr[r.clone()][..k], &src_b[r.clone()][..k]);
         let [dst_r, dst_gr, dst_b] = &mut self.rgb;
         let (dst_g, dst_r, dst_gr, dst_b) = (&mut self.grey[..k], &mut dst_r[..k], &mut dst_gr[..k], &mut dst_b[..k]);
+        // The start weights are not stored: the lane's first round takes its scale from
+        // the start and forms new weights from its own residuals; only a start whose
+        // reweighted fit fails keeps them ([`Packed::start_weights`]).
         for j in 0..k {
             dst_g[j][l] = src_g[j][ql];
             dst_r[j][l] = src_r[j][ql];
@@ -565,12 +582,113 @@ impl Packed {
         for a in 0..3 {
             ln.b[a][l] = q.b[a];
         }
-        ln.mean[l] = q.mean;
         ln.floor[l] = q.floor;
         ln.nbase[l] = q.nbase;
         ln.redundant[l] = q.redundant;
+        ln.sigma[l] = q.sigma;
+        ln.upto[l] = if q.dark { q.mean } else { f32::INFINITY };
+        ln.n[l] = q.n;
+        ln.rho[l] = q.rho;
         ln.iterations[l] = 0;
-        ln.state[l] = Lane::Start;
+        ln.fresh[l] = true;
+        ln.state[l] = Lane::Iter;
+    }
+}
+
+/// Where a block's lanes start reweighting: the darker half of the base samples (specular
+/// light only ever adds) where there are enough of them and they give a fit, else every
+/// base sample from the base fit; and the scale of the residuals there. This is the
+/// first round of the IRLS lanes taken on the block's own samples: there, each pixel
+/// spent a round of three passes on it, its start's weights and their fit, in lanes
+/// shared with other pixels, before its first reweighting; here the block's waiting
+/// pixels (usually all eight or none) share one fit and one residual pass. The
+/// arithmetic is that round's, operation for operation, so the normals are unchanged.
+struct Start {
+    fit: Fit,
+    unit: Unit,
+    dark: [bool; L],
+    sigma: V,
+}
+
+#[inline(always)]
+fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, floor: V, mean: V, nbase: V) -> Start {
+    let k = t.k;
+    let r = t.range(blk);
+    let mut redundant = [false; L];
+    let mut red = Z;
+    for l in 0..L {
+        redundant[l] = nbase[l] as usize >= MIN_REDUNDANT;
+        red[l] = if redundant[l] { 1.0 } else { 0.0 };
+    }
+    let mut fit = *base;
+    let mut dark = [false; L];
+    if redundant.iter().any(|&v| v) {
+        let d = dirs_of(&t.dir, t.near, k, blk);
+        let band = Weights::Band {
+            above: floor,
+            upto: mean,
+        };
+        let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], band);
+        let sol = lane_fit::solve(&a, &bv);
+        for l in 0..L {
+            dark[l] = redundant[l] & (cnt[l] >= 3.0) & sol.ok[l];
+            if dark[l] {
+                for a in 0..3 {
+                    fit.b[a][l] = sol.b[a][l];
+                }
+            }
+        }
+    }
+    for l in 0..L {
+        fit.ok[l] = true;
+    }
+    let unit = fit.unit();
+    // The residual pass's scale over the start's weights.
+    let g = &t.grey[r][..k];
+    let mut upto = Z;
+    for l in 0..L {
+        upto[l] = if dark[l] { mean[l] } else { f32::INFINITY };
+    }
+    let d = t.dirs(blk);
+    let d = [&d[0][..k], &d[1][..k], &d[2][..k]];
+    let consts = ScaleConsts {
+        b: fit.to_f32(),
+        n: unit.n,
+        floor0: floor,
+        redundant: red,
+    };
+    let (s2, inliers) = start_scale_pass::<FMA>(d, g, &consts, upto);
+    let s0 = F8(red).gt_select(ZF, F8(inliers), F8(nbase)).0;
+    let mut sigma = Z;
+    for l in 0..L {
+        sigma[l] = tukey_scale(s2[l], s0[l], unit.rho[l]);
+    }
+    Start { fit, unit, dark, sigma }
+}
+
+/// A start weight: 1 for a base sample (above `floor`) not above `upto` (the mean for a
+/// darker-half start, +∞ otherwise), as the darker-half weights of the IRLS passes.
+#[inline(always)]
+fn start_weight(g: F8, floor: F8, upto: F8) -> F8 {
+    g.gt_select(upto, ZF, g.gt_select(floor, ONE, ZF))
+}
+
+/// The Tukey scale: the rms residual over `s0` samples of squares summing to `s2`, no
+/// less than [`SCALE_FLOOR`] of the albedo `rho`.
+#[inline(always)]
+fn tukey_scale(s2: f32, s0: f32, rho: f64) -> f32 {
+    ((f64::from(s2) / f64::from(s0).max(1e-12)).sqrt() as f32)
+        .max(SCALE_FLOOR * rho as f32)
+        .max(1e-6)
+}
+
+impl Packed {
+    /// Lane `l`'s start weights into `next`.
+    fn start_weights(&mut self, l: usize) {
+        let (floor, upto) = (self.ln.floor[l], self.ln.upto[l]);
+        for (n, g) in self.next[..self.k].iter_mut().zip(&self.grey) {
+            n[l] = start_weight(F8::splat(g[l]), F8::splat(floor), F8::splat(upto)).0[0];
+        }
     }
 }
 
@@ -712,14 +830,24 @@ fn robust_tile<const FMA: bool>(
             mean[l] = (f64::from(gsum[l]) / wsum) as f32;
         }
         let res = results(&f, &u);
-        // The finished lanes in one store per block; the others wait for an IRLS lane.
+        // The finished lanes in one store per block; the others wait for an IRLS lane,
+        // from a start taken here for the block's lanes together.
         let mut keep = [false; L];
+        let mut queued = [false; L];
         for l in 0..lanes {
             let p = blk * L + l;
             let done = !u.ok[l] | clean[l];
             keep[l] = want[p] & done & res.good[l];
-            if want[p] & !done {
-                pack.push(blk, l, slot0 + p, fit.lane(l), mean[l], floor[l], cnt[l]);
+            queued[l] = want[p] & !done;
+        }
+        if queued.iter().any(|&q| q) {
+            let start = irls_start::<FMA>(t, blk, fit, floor, mean, cnt);
+            for l in 0..lanes {
+                // A start with no normal ends the pixel unsolved, as its first
+                // residual pass in the lanes would.
+                if queued[l] & start.unit.ok[l] {
+                    pack.push(blk, l, slot0 + blk * L + l, &start, mean[l], floor[l], cnt[l]);
+                }
             }
         }
         out.put_block::<FMA>(
@@ -738,8 +866,6 @@ fn robust_tile<const FMA: bool>(
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Lane {
     Idle,
-    /// Just loaded: the next weight pass is the darker-half start.
-    Start,
     Iter,
     /// Converged: finished by the next residual pass.
     Done,
@@ -752,14 +878,23 @@ struct Lanes {
     slot: [usize; L],
     /// The current scaled normal.
     b: [D; 3],
-    /// Mean grey of the base samples (the darker-half start's threshold).
-    mean: V,
     /// The shadow floor of phase 1: the base samples are those with a grey above it.
     floor: V,
     /// Its number of base samples: the scale's count where the lane is not redundant.
     nbase: V,
     redundant: [bool; L],
     iterations: [u8; L],
+    /// The start's scale, unit normal and albedo ([`Pending`]), for a lane loaded after
+    /// this round's residual pass.
+    sigma: V,
+    n: [[f32; 3]; L],
+    rho: D,
+    /// The start weights' upper bound (see [`start_weight`]).
+    upto: V,
+    /// Loaded since the last weight pass: the lane's weights are not stored, its scale
+    /// and unit normal are the start's (a residual pass on it has not run, or has run on
+    /// the weights of the pixel before).
+    fresh: [bool; L],
 }
 
 /// Tukey IRLS (the darker-half start, the specular cone, the scale from the current
@@ -795,7 +930,7 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             red.0[l] = if p.ln.redundant[l] { 1.0 } else { 0.0 };
         }
         let fit = fit;
-        let u = fit.unit();
+        let mut u = fit.unit();
         // The scale's sums are over the base samples (or, for a redundant lane, the
         // current inliers): their count is the lane's base count (or the inlier count),
         // so only the squares are summed.
@@ -832,10 +967,17 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
                 if p.ln.state[l] == Lane::Done {
                     res.put(out, p.ln.slot[l], &u, l, p.ln.iterations[l].max(1));
                     p.refill(t, l);
+                    if p.ln.fresh[l] {
+                        for a in 0..3 {
+                            u.n[a][l] = p.ln.n[l][a];
+                        }
+                        u.rho[l] = p.ln.rho[l];
+                        u.ok[l] = true;
+                    }
                 }
             }
         }
-        if !p.ln.state.iter().any(|&s| s == Lane::Iter || s == Lane::Start) {
+        if !p.ln.state.contains(&Lane::Iter) {
             continue;
         }
         // The Tukey constants of every lane (used by the iterating ones only).
@@ -846,13 +988,14 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         let mut inv_s = Z;
         let mut floor = Z;
         let mut tukey = Z;
-        let mut start = Z;
         for l in 0..L {
             let nf = u.lane(l);
             let rhof = u.rho[l] as f32;
-            let sigma = ((f64::from(s2[l]) / f64::from(s0[l]).max(1e-12)).sqrt() as f32)
-                .max(SCALE_FLOOR * rhof)
-                .max(1e-6);
+            let sigma = if p.ln.fresh[l] {
+                p.ln.sigma[l]
+            } else {
+                tukey_scale(s2[l], s0[l], u.rho[l])
+            };
             // The mirror direction of the view (0, 0, 1) about n.
             mv[0][l] = 2.0 * nf[2] * nf[0];
             mv[1][l] = 2.0 * nf[2] * nf[1];
@@ -862,7 +1005,6 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             inv_s[l] = 1.0 / (spec_cut * sigma);
             floor[l] = FLOOR_FRAC * rhof;
             tukey[l] = if p.ln.state[l] == Lane::Iter { 1.0 } else { 0.0 };
-            start[l] = if p.ln.state[l] == Lane::Start { 1.0 } else { 0.0 };
         }
         // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
         // unchanged otherwise), then their normal equations in a pass of their own: in
@@ -883,9 +1025,7 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             floor,
             inv_c,
             inv_s,
-            mean: p.ln.mean,
             tukey,
-            start,
             cone: SPECULAR_CONE_COS,
             min_shading: MIN_SHADING,
         };
@@ -909,23 +1049,15 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
         for l in 0..L {
             let solved = cnt[l] >= 3.0 && sol.ok[l];
             match p.ln.state[l] {
-                Lane::Start => {
-                    if p.ln.redundant[l] && solved {
-                        for a in 0..3 {
-                            p.ln.b[a][l] = sol.b[a][l];
-                        }
-                    } else {
-                        for j in 0..k {
-                            p.next[j][l] = if p.grey[j][l] > p.ln.floor[l] { 1.0 } else { 0.0 };
-                        }
-                    }
-                    p.ln.state[l] = Lane::Iter;
-                }
                 Lane::Iter if !solved => {
                     // Stop with the previous weights.
                     p.ln.state[l] = Lane::Done;
-                    for j in 0..k {
-                        p.next[j][l] = p.w[j][l];
+                    if p.ln.fresh[l] {
+                        p.start_weights(l);
+                    } else {
+                        for j in 0..k {
+                            p.next[j][l] = p.w[j][l];
+                        }
                     }
                 }
                 Lane::Iter => {
@@ -941,6 +1073,7 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             }
         }
         std::mem::swap(&mut p.w, &mut p.next);
+        p.ln.fresh = [false; L];
     }
     p.pending.clear();
     p.loaded = 0;

@@ -9,14 +9,16 @@ use super::lights::LightRows;
 pub type Sums = ([V; 6], [V; 3], V);
 
 /// The weights of one set of normal equations: a plane of weights, one per light, or
-/// 1 where the grey is above a per-lane threshold and 0 elsewhere. The robust solver's
-/// fits over the usable and the unshadowed samples are the second kind (see
-/// [`super::block`]: unusable samples carry a grey of −1), so they need no plane of
-/// their own.
+/// 1 where the grey is above a per-lane threshold and 0 elsewhere, or 1 where it is
+/// above one threshold and not above another. The robust solver's fits over the usable
+/// and the unshadowed samples are the second kind (see [`super::block`]: unusable
+/// samples carry a grey of −1), and its darker-half start the third, so they need no
+/// plane of their own.
 #[derive(Debug, Clone, Copy)]
 pub enum Weights<'a> {
     Plane(&'a [V]),
     Above(V),
+    Band { above: V, upto: V },
 }
 
 impl Weights<'_> {
@@ -26,6 +28,7 @@ impl Weights<'_> {
         match self {
             Weights::Plane(w) => F8(w[j]),
             Weights::Above(t) => g.gt_select(F8(*t), ONE, ZF),
+            Weights::Band { above, upto } => g.gt_select(F8(*upto), ZF, g.gt_select(F8(*above), ONE, ZF)),
         }
     }
 }
@@ -72,8 +75,9 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[Products], g: &[V], w: Weights
         #[allow(unsafe_code)]
         return unsafe {
             match w {
-                Weights::Plane(w) => shared_avx2::<false>(outer, g, w, [0.0; 8]),
-                Weights::Above(t) => shared_avx2::<true>(outer, g, g, t),
+                Weights::Plane(w) => shared_avx2::<PLANE>(outer, g, w, [0.0; 8], [0.0; 8]),
+                Weights::Above(t) => shared_avx2::<ABOVE>(outer, g, g, t, [0.0; 8]),
+                Weights::Band { above, upto } => shared_avx2::<BAND>(outer, g, g, above, upto),
             }
         };
     }
@@ -142,25 +146,37 @@ impl NormalEq {
     }
 }
 
+/// How [`shared_avx2`] weighs a sample: by `w`, or 1 where `g > thr` (and `w` is not
+/// read), or 1 where `thr < g ≤ upto`.
+const PLANE: u8 = 0;
+const ABOVE: u8 = 1;
+const BAND: u8 = 2;
+
 /// [`normal_eq_shared`] with explicit AVX2 vectors: the ten sums are named registers (on
 /// the lane type the compiler splits some into 128-bit halves and keeps them on the
-/// stack). `ABOVE`: the weights are `g > thr` (and `w` is not read), else `w`.
+/// stack). `MODE`: [`PLANE`], [`ABOVE`] or [`BAND`].
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn shared_avx2<const ABOVE: bool>(outer: &[Products], g: &[V], w: &[V], thr: V) -> Sums {
+fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upto: V) -> Sums {
     use super::lanes::{from_lanes, lanes_of, to_lanes};
     use std::arch::x86_64::*;
     let z = _mm256_setzero_ps();
     let one = _mm256_set1_ps(1.0);
     let thr = from_lanes(thr);
+    let upto = from_lanes(upto);
     let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (z, z, z, z, z, z);
     let (mut bx, mut by, mut bz, mut cnt) = (z, z, z, z);
     for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
-        let w = if ABOVE {
-            _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one)
-        } else {
-            from_lanes(w)
+        let w = match MODE {
+            ABOVE => _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
+            // As the darker-half weights of the IRLS passes: above the floor and not
+            // above the mean.
+            BAND => _mm256_andnot_ps(
+                _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), upto),
+                _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
+            ),
+            _ => from_lanes(w),
         };
         let wg = _mm256_mul_ps(w, from_lanes(g));
         macro_rules! k {
@@ -178,7 +194,7 @@ fn shared_avx2<const ABOVE: bool>(outer: &[Products], g: &[V], w: &[V], thr: V) 
         by = _mm256_fmadd_ps(k!(7), wg, by);
         bz = _mm256_fmadd_ps(k!(8), wg, bz);
         // Threshold weights are already 0 or 1: they are their own count.
-        cnt = if ABOVE {
+        cnt = if MODE != PLANE {
             _mm256_add_ps(cnt, w)
         } else {
             _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one))

@@ -151,6 +151,67 @@ pub struct ScaleSums {
     pub inliers: V,
 }
 
+/// The residual scale of the IRLS start ([`super::block`]): pass A's `s2` and inlier
+/// count over the start weights (the base samples, above `floor0`, and of those the ones
+/// not above `upto`), formed here from the grey instead of read from a plane; the
+/// arithmetic is pass A's, operation for operation.
+#[inline(always)]
+pub fn start_scale_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], c: &ScaleConsts, upto: V) -> (V, V) {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: as in `scale_pass`.
+        #[allow(unsafe_code)]
+        return unsafe { start_scale_pass_avx2(dir, grey, c, upto) };
+    }
+    let k = grey.len();
+    let dir = [&dir[0][..k], &dir[1][..k], &dir[2][..k]];
+    let bbf = f8s(c.b);
+    let (floor0, red, up) = (F8(c.floor0), F8(c.redundant), F8(upto));
+    let (mut s2, mut inl) = (ZF, ZF);
+    for j in 0..k {
+        let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
+        let gv = F8(grey[j]);
+        let r = gv - dot3::<FMA>(bbf, x, y, z);
+        let base = gv.gt_select(floor0, ONE, ZF);
+        let wj = gv.gt_select(up, ZF, base);
+        let sel = red.gt_select(ZF, wj, base);
+        s2 = (sel * r).mad::<FMA>(r, s2);
+        inl = inl + wj;
+    }
+    (s2.0, inl.0)
+}
+
+/// [`start_scale_pass`] in explicit AVX2 vectors.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+pub fn start_scale_pass_avx2(dir: [&[V]; 3], grey: &[V], c: &ScaleConsts, upto: V) -> (V, V) {
+    use super::lanes::{from_lanes, to_lanes};
+    use std::arch::x86_64::*;
+    let k = grey.len();
+    let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
+    let z = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let red = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.redundant), z);
+    let (b0, b1, b2) = (from_lanes(c.b[0]), from_lanes(c.b[1]), from_lanes(c.b[2]));
+    let (floor0, upto) = (from_lanes(c.floor0), from_lanes(upto));
+    let (mut s2, mut inl) = (z, z);
+    for j in 0..k {
+        let (x, y, zz) = (from_lanes(xs[j]), from_lanes(ys[j]), from_lanes(zs[j]));
+        let g = from_lanes(grey[j]);
+        let r = _mm256_sub_ps(g, _mm256_fmadd_ps(b2, zz, _mm256_fmadd_ps(b1, y, _mm256_mul_ps(b0, x))));
+        let base = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, floor0), one);
+        let wj = _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, upto), base);
+        let sel = _mm256_blendv_ps(base, wj, red);
+        s2 = _mm256_fmadd_ps(_mm256_mul_ps(sel, r), r, s2);
+        inl = _mm256_add_ps(inl, wj);
+    }
+    (to_lanes(s2), to_lanes(inl))
+}
+
 /// Pass B's per-lane constants for one round.
 #[derive(Debug, Clone, Copy)]
 pub struct WeightConsts {
@@ -164,12 +225,8 @@ pub struct WeightConsts {
     /// 1/(c·σ) outside the specular cone and 1/(c_spec·σ) inside it.
     pub inv_c: V,
     pub inv_s: V,
-    /// The darker-half threshold (mean base grey).
-    pub mean: V,
-    /// 1 for a lane that reweights (Tukey), 1 for one that starts (darker half); a lane
-    /// with neither keeps its weights.
+    /// 1 for a lane that reweights (Tukey); the others keep their weights.
     pub tukey: V,
-    pub start: V,
     /// The specular cone's cosine and the least shading of a kept sample.
     pub cone: f32,
     pub min_shading: f32,
@@ -274,8 +331,8 @@ pub fn scale_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], rgb: [&[V]; 3], c: &
 }
 
 /// Pass B over `k` lights: the new weights into `next` (`k` vectors, as `dir`, `grey`
-/// and `w`): Tukey for the reweighting lanes, the darker half for the starting ones, the
-/// old weights for the rest.
+/// and `w`): Tukey for the reweighting lanes, the old weights for the rest. (The
+/// darker-half start is taken before a pixel has a lane: `block::irls_start`.)
 #[inline(always)]
 pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) {
     #[cfg(target_arch = "x86_64")]
@@ -287,8 +344,8 @@ pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &
     let k = grey.len();
     let (w, dir) = (&w[..k], [&dir[0][..k], &dir[1][..k], &dir[2][..k]]);
     let (nv, mv, bbf) = (f8s(c.n), f8s(c.mirror), f8s(c.b));
-    let (floor0, floor, meanv) = (F8(c.floor0), F8(c.floor), F8(c.mean));
-    let (inv_c, inv_s, tukey, start) = (F8(c.inv_c), F8(c.inv_s), F8(c.tukey), F8(c.start));
+    let (floor0, floor) = (F8(c.floor0), F8(c.floor));
+    let (inv_c, inv_s, tukey) = (F8(c.inv_c), F8(c.inv_s), F8(c.tukey));
     let (cone, min_sh) = (F8::splat(c.cone), F8::splat(c.min_shading));
     for j in 0..k {
         let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
@@ -304,8 +361,7 @@ pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &
         // Kept: unshadowed base sample, facing the light, above the floor.
         let keep = bw.gt_select(ZF, shading.ge_select(min_sh, gv.gt_select(floor, ONE, ZF), ZF), ZF);
         let wt = keep * tt * tt;
-        let dark = gv.gt_select(meanv, ZF, bw);
-        let wv = tukey.gt_select(ZF, wt, start.gt_select(ZF, dark, F8(w[j])));
+        let wv = tukey.gt_select(ZF, wt, F8(w[j]));
         next[j] = wv.0;
     }
 }
@@ -328,7 +384,6 @@ pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: 
     let cone = _mm256_set1_ps(c.cone);
     let min_sh = _mm256_set1_ps(c.min_shading);
     let tukey = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.tukey), z);
-    let start = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.start), z);
     let (n0, n1, n2) = (from_lanes(c.n[0]), from_lanes(c.n[1]), from_lanes(c.n[2]));
     let (m0, m1, m2) = (
         from_lanes(c.mirror[0]),
@@ -337,14 +392,13 @@ pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: 
     );
     let (b0, b1, b2) = (from_lanes(c.b[0]), from_lanes(c.b[1]), from_lanes(c.b[2]));
     let (floor0, floor) = (from_lanes(c.floor0), from_lanes(c.floor));
-    let (inv_c, inv_s, mean) = (from_lanes(c.inv_c), from_lanes(c.inv_s), from_lanes(c.mean));
+    let (inv_c, inv_s) = (from_lanes(c.inv_c), from_lanes(c.inv_s));
     for j in 0..k {
         let (x, y, zz) = (from_lanes(xs[j]), from_lanes(ys[j]), from_lanes(zs[j]));
         let g = from_lanes(grey[j]);
         let shading = _mm256_fmadd_ps(n2, zz, _mm256_fmadd_ps(n1, y, _mm256_mul_ps(n0, x)));
         let cos_m = _mm256_fmadd_ps(m2, zz, _mm256_fmadd_ps(m1, y, _mm256_mul_ps(m0, x)));
         let above0 = _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor0);
-        let bw = _mm256_and_ps(above0, one);
         let r = _mm256_sub_ps(g, _mm256_fmadd_ps(b2, zz, _mm256_fmadd_ps(b1, y, _mm256_mul_ps(b0, x))));
         // The tighter cut only for a positive residual inside the specular cone.
         let specular = _mm256_and_ps(
@@ -360,8 +414,6 @@ pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: 
             _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor),
         );
         let wt = _mm256_and_ps(keep, _mm256_mul_ps(tt, tt));
-        let dark = _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, mean), bw);
-        let kept = _mm256_blendv_ps(from_lanes(w[j]), dark, start);
-        next[j] = to_lanes(_mm256_blendv_ps(kept, wt, tukey));
+        next[j] = to_lanes(_mm256_blendv_ps(from_lanes(w[j]), wt, tukey));
     }
 }
