@@ -610,6 +610,8 @@ struct Start {
     sigma: V,
 }
 
+/// The [`Start`] of block `blk`'s lanes from their base fit, shadow floor, mean base
+/// grey and base count.
 #[inline(always)]
 fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, floor: V, mean: V, nbase: V) -> Start {
     let k = t.k;
@@ -884,8 +886,7 @@ struct Lanes {
     nbase: V,
     redundant: [bool; L],
     iterations: [u8; L],
-    /// The start's scale, unit normal and albedo ([`Pending`]), for a lane loaded after
-    /// this round's residual pass.
+    /// The start's scale, unit normal and albedo ([`Pending`]), for a `fresh` lane.
     sigma: V,
     n: [[f32; 3]; L],
     rho: D,
@@ -1006,11 +1007,11 @@ fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut R
             floor[l] = FLOOR_FRAC * rhof;
             tukey[l] = if p.ln.state[l] == Lane::Iter { 1.0 } else { 0.0 };
         }
-        // Pass B: new weights (Tukey for iterating lanes, the darker half for new ones,
-        // unchanged otherwise), then their normal equations in a pass of their own: in
-        // one loop the ten sums and the seventeen constants outnumber the sixteen AVX2
-        // registers, and sums that live in memory make every light wait on the last.
-        // Refilled lanes start from their base fit.
+        // Pass B: new weights (Tukey for iterating lanes, unchanged otherwise), then
+        // their normal equations in a pass of their own: in one loop the ten sums and
+        // the seventeen constants outnumber the sixteen AVX2 registers, and sums that
+        // live in memory make every light wait on the last. Refilled lanes reweight
+        // from their start ([`irls_start`]).
         let mut bbf = [Z; 3];
         for a in 0..3 {
             for l in 0..L {
