@@ -669,7 +669,7 @@ fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, floor: V, m
 }
 
 /// A start weight: 1 for a base sample (above `floor`) not above `upto` (the mean for a
-/// darker-half start, +∞ otherwise), as the darker-half weights of the IRLS passes.
+/// darker-half start, +∞ otherwise), as `super::pixel`'s IRLS forms them.
 #[inline(always)]
 fn start_weight(g: F8, floor: F8, upto: F8) -> F8 {
     g.gt_select(upto, ZF, g.gt_select(floor, ONE, ZF))
@@ -898,8 +898,8 @@ struct Lanes {
     fresh: [bool; L],
 }
 
-/// Tukey IRLS (the darker-half start, the specular cone, the scale from the current
-/// inliers: see [`super::pixel`]), results into `out[slot]`. With a tile, rounds run
+/// Tukey IRLS (from the start of [`irls_start`], with the specular cone and the scale
+/// from the current inliers: see [`super::pixel`]), results into `out[slot]`. With a tile, rounds run
 /// until each of the tile's waiting pixels has had a lane; without one (the end of the
 /// row), until every lane is finished. Each round is two passes over the lights: (A)
 /// the residual scale and, for lanes that are done, the finish sums; (B) the new

@@ -170,8 +170,8 @@ fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upt
     for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
         let w = match MODE {
             ABOVE => _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
-            // As the darker-half weights of the IRLS passes: above the floor and not
-            // above the mean.
+            // The darker-half start's weights (as `block::start_weight`): above the
+            // floor and not above the mean.
             BAND => _mm256_andnot_ps(
                 _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), upto),
                 _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
