@@ -534,6 +534,14 @@ impl Packed {
         });
     }
 
+    /// Lane `l`'s start weights into `next`.
+    fn start_weights(&mut self, l: usize) {
+        let (floor, upto) = (self.ln.floor[l], self.ln.upto[l]);
+        for (n, g) in self.next[..self.k].iter_mut().zip(&self.grey) {
+            n[l] = start_weight(F8::splat(g[l]), F8::splat(floor), F8::splat(upto)).0[0];
+        }
+    }
+
     /// Load the tile's next waiting pixel into lane `l`, or idle the lane when there is
     /// none (or no tile).
     fn refill(&mut self, t: Option<&LaneTile>, l: usize) {
@@ -682,16 +690,6 @@ fn tukey_scale(s2: f32, s0: f32, rho: f64) -> f32 {
     ((f64::from(s2) / f64::from(s0).max(1e-12)).sqrt() as f32)
         .max(SCALE_FLOOR * rho as f32)
         .max(1e-6)
-}
-
-impl Packed {
-    /// Lane `l`'s start weights into `next`.
-    fn start_weights(&mut self, l: usize) {
-        let (floor, upto) = (self.ln.floor[l], self.ln.upto[l]);
-        for (n, g) in self.next[..self.k].iter_mut().zip(&self.grey) {
-            n[l] = start_weight(F8::splat(g[l]), F8::splat(floor), F8::splat(upto)).0[0];
-        }
-    }
 }
 
 /// Robust phase 1 on a gathered tile: clean pixels into `out`, the others queued in

@@ -52,9 +52,8 @@ pub struct LsLights {
     min_cos: f32,
     /// The lights, widest from the axis first (see [`Wide`]).
     wide: Vec<Wide>,
-    /// `cos θ` of each of `wide`, ascending, eight to a vector (the last padded with
-    /// +∞, which no threshold exceeds).
-    wide_cos: Vec<V>,
+    /// `cos θ` of each of `wide`, ascending.
+    wide_cos: Vec<f32>,
 }
 
 /// A light as the test for lights behind the surface reads it. A light at angle θ from
@@ -128,16 +127,7 @@ impl LsLights {
             })
             .collect();
         wide.sort_by(|a, b| b.theta.total_cmp(&a.theta));
-        let wide_cos = wide
-            .chunks(L)
-            .map(|c| {
-                let mut v = [f32::INFINITY; L];
-                for (o, w) in v.iter_mut().zip(c) {
-                    *o = w.theta.cos();
-                }
-                v
-            })
-            .collect();
+        let wide_cos = wide.iter().map(|w| w.theta.cos()).collect();
         Self {
             wide,
             wide_cos,
@@ -574,12 +564,8 @@ fn finish<const FMA: bool>(
         // 1e-3 rad (sin(φ + δ) ≤ sin φ + δ), and every light once φ is near 90°. A
         // count, not a binary search and an `acos`: they were 5% of ls's time.
         let wide = if least > 1e-3 {
-            // Eight lights to a compare (one at a time it was 79 instructions a block).
-            let thr = F8::splat((1.0 - least * least).max(0.0).sqrt() + 1e-3);
-            ll.wide_cos
-                .iter()
-                .map(|&c| gt_bits(thr, F8(c)).count_ones() as usize)
-                .sum()
+            let thr = (1.0 - least * least).max(0.0).sqrt() + 1e-3;
+            ll.wide_cos.iter().map(|&c| usize::from(c < thr)).sum()
         } else {
             ll.wide.len()
         };
