@@ -26,18 +26,19 @@ use super::gather_lanes::GatherLights;
 #[cfg(target_arch = "x86_64")]
 use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
 use super::kernel::LUMA;
-use super::lane_fit::{self, Fit, Unit, D, DZ};
+use super::lane_fit::{self, Fit, Unit, DZ};
 use super::lanes::{dot3, f8s, lane_bits, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Products, Weights};
-use super::passes::{base_pass, scale_pass, start_scale_pass, weight_pass, BaseConsts, ScaleConsts, WeightConsts};
-use super::pixel::{
-    CLEAN_MAX_SIGMA, CLEAN_RMS, CONVERGED, DARK_ALBEDO, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR,
-    SPECULAR_CONE_COS, TUKEY_C, TUKEY_SPECULAR,
-};
+use super::passes::{base_pass, BaseConsts};
+use super::pixel::{CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, SCALE_FLOOR};
 use super::row_out::RowOut;
 use super::tile::NearGeometry;
+pub use irls::IrlsPlanes;
+use irls::{irls_start, Reweight};
+
+mod irls;
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 
@@ -431,269 +432,8 @@ fn ls_tile<const FMA: bool>(
     }
 }
 
-/// A pixel of the current tile that waits for an IRLS lane: where it sits in the tile,
-/// its result slot, the scaled normal of its base fit, the mean grey of its base samples
-/// and whether it has [`MIN_REDUNDANT`] of them.
-#[derive(Debug, Clone, Copy)]
-struct Pending {
-    blk: usize,
-    lane: usize,
-    slot: usize,
-    /// The IRLS start ([`irls_start`]): the scaled normal, its unit normal and albedo,
-    /// whether the weights are the darker half (else every base sample), and the scale.
-    b: Vec3,
-    n: [f32; 3],
-    rho: f64,
-    dark: bool,
-    sigma: f32,
-    mean: f32,
-    floor: f32,
-    /// How many base samples it has (phase 1's count over the same test).
-    nbase: f32,
-    redundant: bool,
-}
-
-/// The eight IRLS lanes that the pixels needing reweighting stream through: a lane that
-/// converges is finished and refilled with the next pixel at once, so no lane idles while
-/// its neighbours converge. Pixels are loaded straight from their tile, which is reweighted
-/// until every one of its pixels has a lane; the lanes carry over to the next tile, and the
-/// row's last pixels are finished by [`Op::Flush`]. (Queuing the row's pixels first cost a
-/// copy in and a copy out of every sample, an eighth of the solve.)
-#[derive(Debug, Clone)]
-pub struct Packed {
-    k: usize,
-    near: bool,
-    /// The current tile's pixels that need reweighting, and how many have had a lane.
-    pending: Vec<Pending>,
-    loaded: usize,
-    ln: Lanes,
-    // The lanes' samples (grey −1 where clipped, as in the tile).
-    grey: Vec<V>,
-    rgb: [Vec<V>; 3],
-    dir: [Vec<V>; 3],
-    /// Shared lights' products for `normal_eq_shared` (empty for near lights).
-    outer: Vec<Products>,
-    w: Vec<V>,
-    next: Vec<V>,
-}
-
-impl Packed {
-    /// Lanes for `rows`' lights; `near`: per-pixel directions (else the shared ones).
-    pub fn new(rows: &LightRows, near: bool) -> Self {
-        let k = rows.len();
-        let p = vec![Z; k];
-        let dir = if near {
-            [p.clone(), p.clone(), p.clone()]
-        } else {
-            [0, 1, 2].map(|a| rows.dir.iter().map(|v| [v[a] as f32; L]).collect())
-        };
-        Self {
-            k,
-            near,
-            pending: Vec::new(),
-            loaded: 0,
-            ln: Lanes {
-                state: [Lane::Idle; L],
-                slot: [0; L],
-                b: [DZ; 3],
-                floor: Z,
-                nbase: Z,
-                redundant: [false; L],
-                iterations: [0; L],
-                sigma: Z,
-                n: [[0.0; 3]; L],
-                rho: DZ,
-                upto: Z,
-                fresh: [false; L],
-            },
-            grey: p.clone(),
-            rgb: [p.clone(), p.clone(), p.clone()],
-            dir,
-            outer: if near { Vec::new() } else { outer_products(rows) },
-            w: p.clone(),
-            next: p,
-        }
-    }
-
-    /// Lane `l` of tile block `blk` needs reweighting, from `start`'s lane `l`.
-    #[allow(clippy::too_many_arguments)]
-    fn push(&mut self, blk: usize, l: usize, slot: usize, start: &Start, mean: f32, floor: f32, nbase: f32) {
-        self.pending.push(Pending {
-            blk,
-            lane: l,
-            slot,
-            b: start.fit.lane(l),
-            n: start.unit.lane(l),
-            rho: start.unit.rho[l],
-            dark: start.dark[l],
-            sigma: start.sigma[l],
-            mean,
-            floor,
-            nbase,
-            redundant: nbase as usize >= MIN_REDUNDANT,
-        });
-    }
-
-    /// Lane `l`'s start weights into `next`.
-    fn start_weights(&mut self, l: usize) {
-        let (floor, upto) = (self.ln.floor[l], self.ln.upto[l]);
-        for (n, g) in self.next[..self.k].iter_mut().zip(&self.grey) {
-            n[l] = start_weight(F8::splat(g[l]), F8::splat(floor), F8::splat(upto)).0[0];
-        }
-    }
-
-    /// Load the tile's next waiting pixel into lane `l`, or idle the lane when there is
-    /// none (or no tile).
-    fn refill(&mut self, t: Option<&LaneTile>, l: usize) {
-        let Some(t) = t.filter(|_| self.loaded < self.pending.len()) else {
-            self.ln.state[l] = Lane::Idle;
-            return;
-        };
-        let q = self.pending[self.loaded];
-        self.loaded += 1;
-        let k = self.k;
-        let r = q.blk * k..(q.blk + 1) * k;
-        // Checked once here, so that the copies below index their lanes unchecked.
-        assert!(
-            l < L && q.lane < L,
-            "IRLS lane {l} or tile lane {} out of range",
-            q.lane
-        );
-        let ql = q.lane;
-        let put = |dst: &mut [V], src: &[V]| {
-            for (d, s) in dst.iter_mut().zip(src) {
-                d[l] = s[ql];
-            }
-        };
-        // The four sample planes in one loop.
-        let (src_g, [src_r, src_gr, src_b]) = (&t.grey[r.clone()][..k], &t.rgb);
-        let (src_r, src_gr, src_b) = (&src_r[r.clone()][..k], &src_gr[r.clone()][..k], &src_b[r.clone()][..k]);
-        let [dst_r, dst_gr, dst_b] = &mut self.rgb;
-        let (dst_g, dst_r, dst_gr, dst_b) = (&mut self.grey[..k], &mut dst_r[..k], &mut dst_gr[..k], &mut dst_b[..k]);
-        // The start weights are not stored: the lane's first round takes its scale from
-        // the start and forms new weights from its own residuals; only a start whose
-        // reweighted fit fails keeps them ([`Packed::start_weights`]).
-        for j in 0..k {
-            dst_g[j][l] = src_g[j][ql];
-            dst_r[j][l] = src_r[j][ql];
-            dst_gr[j][l] = src_gr[j][ql];
-            dst_b[j][l] = src_b[j][ql];
-        }
-        if self.near {
-            let d = t.dirs(q.blk);
-            for a in 0..3 {
-                put(&mut self.dir[a], d[a]);
-            }
-        }
-        let ln = &mut self.ln;
-        ln.slot[l] = q.slot;
-        for a in 0..3 {
-            ln.b[a][l] = q.b[a];
-        }
-        ln.floor[l] = q.floor;
-        ln.nbase[l] = q.nbase;
-        ln.redundant[l] = q.redundant;
-        ln.sigma[l] = q.sigma;
-        ln.upto[l] = if q.dark { q.mean } else { f32::INFINITY };
-        ln.n[l] = q.n;
-        ln.rho[l] = q.rho;
-        ln.iterations[l] = 0;
-        ln.fresh[l] = true;
-        ln.state[l] = Lane::Iter;
-    }
-}
-
-/// Where a block's lanes start reweighting: the darker half of the base samples (specular
-/// light only ever adds) where there are enough of them and they give a fit, else every
-/// base sample from the base fit; and the scale of the residuals there. This is the
-/// first round of the IRLS lanes taken on the block's own samples: there, each pixel
-/// spent a round of three passes on it, its start's weights and their fit, in lanes
-/// shared with other pixels, before its first reweighting; here the block's waiting
-/// pixels (usually all eight or none) share one fit and one residual pass. The
-/// arithmetic is that round's, operation for operation, so the normals are unchanged.
-struct Start {
-    fit: Fit,
-    unit: Unit,
-    dark: [bool; L],
-    sigma: V,
-}
-
-/// The [`Start`] of block `blk`'s lanes from their base fit, shadow floor, mean base
-/// grey and base count.
-#[inline(always)]
-fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, floor: V, mean: V, nbase: V) -> Start {
-    let k = t.k;
-    let r = t.range(blk);
-    let mut redundant = [false; L];
-    let mut red = Z;
-    for l in 0..L {
-        redundant[l] = nbase[l] as usize >= MIN_REDUNDANT;
-        red[l] = if redundant[l] { 1.0 } else { 0.0 };
-    }
-    let mut fit = *base;
-    let mut dark = [false; L];
-    if redundant.iter().any(|&v| v) {
-        let d = dirs_of(&t.dir, t.near, k, blk);
-        let band = Weights::Band {
-            above: floor,
-            upto: mean,
-        };
-        let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], band);
-        let sol = lane_fit::solve(&a, &bv);
-        for l in 0..L {
-            dark[l] = redundant[l] & (cnt[l] >= 3.0) & sol.ok[l];
-            if dark[l] {
-                for a in 0..3 {
-                    fit.b[a][l] = sol.b[a][l];
-                }
-            }
-        }
-    }
-    for l in 0..L {
-        fit.ok[l] = true;
-    }
-    let unit = fit.unit();
-    // The residual pass's scale over the start's weights.
-    let g = &t.grey[r][..k];
-    let mut upto = Z;
-    for l in 0..L {
-        upto[l] = if dark[l] { mean[l] } else { f32::INFINITY };
-    }
-    let d = t.dirs(blk);
-    let d = [&d[0][..k], &d[1][..k], &d[2][..k]];
-    let consts = ScaleConsts {
-        b: fit.to_f32(),
-        n: unit.n,
-        floor0: floor,
-        redundant: red,
-    };
-    let (s2, inliers) = start_scale_pass::<FMA>(d, g, &consts, upto);
-    let s0 = F8(red).gt_select(ZF, F8(inliers), F8(nbase)).0;
-    let mut sigma = Z;
-    for l in 0..L {
-        sigma[l] = tukey_scale(s2[l], s0[l], unit.rho[l]);
-    }
-    Start { fit, unit, dark, sigma }
-}
-
-/// A start weight: 1 for a base sample (above `floor`) not above `upto` (the mean for a
-/// darker-half start, +∞ otherwise), as `super::pixel`'s IRLS forms them.
-#[inline(always)]
-fn start_weight(g: F8, floor: F8, upto: F8) -> F8 {
-    g.gt_select(upto, ZF, g.gt_select(floor, ONE, ZF))
-}
-
-/// The Tukey scale: the rms residual over `s0` samples of squares summing to `s2`, no
-/// less than [`SCALE_FLOOR`] of the albedo `rho`.
-#[inline(always)]
-fn tukey_scale(s2: f32, s0: f32, rho: f64) -> f32 {
-    ((f64::from(s2) / f64::from(s0).max(1e-12)).sqrt() as f32)
-        .max(SCALE_FLOOR * rho as f32)
-        .max(1e-6)
-}
-
-/// Robust phase 1 on a gathered tile: clean pixels into `out`, the others queued in
-/// `pack` for [`irls_lanes`].
+/// Robust on a gathered tile: phase 1 on every block (clean pixels into `out`), then
+/// phase 2 ([`irls::reweight_tile`]) on the blocks with pixels that need reweighting.
 #[inline(always)]
 fn robust_tile<const FMA: bool>(
     job: &TileJob<'_>,
@@ -702,7 +442,7 @@ fn robust_tile<const FMA: bool>(
     n: usize,
     want: &[bool],
     slot0: usize,
-    pack: &mut Packed,
+    planes: &mut IrlsPlanes,
     out: &mut RowOut<'_>,
 ) {
     gather::<FMA>(t, job.stack, job.rows, job.gather, i0, n, job.clip, job.pinv, false);
@@ -784,6 +524,8 @@ fn robust_tile<const FMA: bool>(
         fits[blk] = fit;
         counts[blk] = cnt;
     }
+    let mut reweight = [Reweight::IDLE; BLOCKS];
+    let mut waiting = 0;
     for blk in 0..nb {
         let lanes = (n - blk * L).min(L);
         if !(0..lanes).any(|l| want[blk * L + l]) {
@@ -842,13 +584,12 @@ fn robust_tile<const FMA: bool>(
         }
         if queued.iter().any(|&q| q) {
             let start = irls_start::<FMA>(t, blk, fit, floor, mean, cnt);
-            for l in 0..lanes {
-                // A start with no normal ends the pixel unsolved, as its first
-                // residual pass in the lanes would.
-                if queued[l] & start.unit.ok[l] {
-                    pack.push(blk, l, slot0 + blk * L + l, &start, mean[l], floor[l], cnt[l]);
-                }
+            // A start with no normal ends the pixel unsolved.
+            for l in 0..L {
+                queued[l] &= start.unit.ok[l];
             }
+            reweight[waiting] = Reweight::new(blk, &start, queued, floor, cnt);
+            waiting += 1;
         }
         out.put_block::<FMA>(
             slot0 + blk * L,
@@ -860,222 +601,7 @@ fn robust_tile<const FMA: bool>(
             &res.inliers,
         );
     }
-    irls_lanes::<FMA>(pack, Some(t), out);
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Lane {
-    Idle,
-    Iter,
-    /// Converged: finished by the next residual pass.
-    Done,
-}
-
-/// The IRLS lanes' per-pixel state.
-#[derive(Debug, Clone, Copy)]
-struct Lanes {
-    state: [Lane; L],
-    slot: [usize; L],
-    /// The current scaled normal.
-    b: [D; 3],
-    /// The shadow floor of phase 1: the base samples are those with a grey above it.
-    floor: V,
-    /// Its number of base samples: the scale's count where the lane is not redundant.
-    nbase: V,
-    redundant: [bool; L],
-    iterations: [u8; L],
-    /// The start's scale, unit normal and albedo ([`Pending`]), for a `fresh` lane.
-    sigma: V,
-    n: [[f32; 3]; L],
-    rho: D,
-    /// The start weights' upper bound (see [`start_weight`]).
-    upto: V,
-    /// Loaded since the last weight pass: the lane's weights are not stored, its scale
-    /// and unit normal are the start's (a residual pass on it has not run, or has run on
-    /// the weights of the pixel before).
-    fresh: [bool; L],
-}
-
-/// Tukey IRLS (from the start of [`irls_start`], with the specular cone and the scale
-/// from the current inliers: see [`super::pixel`]), results into `out[slot]`. With a tile, rounds run
-/// until each of the tile's waiting pixels has had a lane; without one (the end of the
-/// row), until every lane is finished. Each round is two passes over the lights: (A)
-/// the residual scale and, for lanes that are done, the finish sums; (B) the new
-/// weights (then their normal equations).
-#[inline(always)]
-fn irls_lanes<const FMA: bool>(p: &mut Packed, t: Option<&LaneTile>, out: &mut RowOut<'_>) {
-    let k = p.k;
-    if t.is_some() {
-        for l in 0..L {
-            if p.ln.state[l] == Lane::Idle {
-                p.refill(t, l);
-            }
-        }
-    }
-    let more = |p: &Packed| match t {
-        Some(_) => p.loaded < p.pending.len(),
-        None => p.ln.state.iter().any(|&s| s != Lane::Idle),
-    };
-    while more(p) {
-        // Pass A: scale sums for the iterating lanes, finish sums for the finished ones.
-        let fit = Fit {
-            b: p.ln.b,
-            ok: [false; L],
-        };
-        let mut fit = fit;
-        let mut red = ZF;
-        for l in 0..L {
-            fit.ok[l] = p.ln.state[l] != Lane::Idle;
-            red.0[l] = if p.ln.redundant[l] { 1.0 } else { 0.0 };
-        }
-        let fit = fit;
-        let mut u = fit.unit();
-        // The scale's sums are over the base samples (or, for a redundant lane, the
-        // current inliers): their count is the lane's base count (or the inlier count),
-        // so only the squares are summed.
-        let consts = ScaleConsts {
-            b: fit.to_f32(),
-            n: u.n,
-            floor0: p.ln.floor,
-            redundant: red.0,
-        };
-        let sums = {
-            let Packed { grey, dir, w, rgb, .. } = &*p;
-            let dir = [&dir[0][..], &dir[1][..], &dir[2][..]];
-            scale_pass::<FMA>(dir, &grey[..k], w, [&rgb[0][..], &rgb[1][..], &rgb[2][..]], &consts)
-        };
-        let f = Finish {
-            num: sums.num,
-            den: sums.den,
-            wsum: sums.wsum,
-            res2: sums.res2,
-            inliers: sums.inliers,
-        };
-        // An iterating lane without a normal stops with what it has; finished lanes are
-        // written out and take the next queued pixel.
-        let mut finished = false;
-        for l in 0..L {
-            if p.ln.state[l] == Lane::Iter && !u.ok[l] {
-                p.ln.state[l] = Lane::Done;
-            }
-            finished |= p.ln.state[l] == Lane::Done;
-        }
-        if finished {
-            let res = results(&f, &u);
-            for l in 0..L {
-                if p.ln.state[l] == Lane::Done {
-                    res.put(out, p.ln.slot[l], &u, l, p.ln.iterations[l].max(1));
-                    p.refill(t, l);
-                    if p.ln.fresh[l] {
-                        for a in 0..3 {
-                            u.n[a][l] = p.ln.n[l][a];
-                        }
-                        u.rho[l] = p.ln.rho[l];
-                        u.ok[l] = true;
-                    }
-                }
-            }
-        }
-        if !p.ln.state.contains(&Lane::Iter) {
-            continue;
-        }
-        // The Tukey constants of every lane (used by the iterating ones only).
-        let s0 = red.gt_select(ZF, F8(sums.inliers), F8(p.ln.nbase)).0;
-        let s2 = sums.s2;
-        let mut mv = [Z; 3];
-        let mut inv_c = Z;
-        let mut inv_s = Z;
-        let mut floor = Z;
-        let mut tukey = Z;
-        for l in 0..L {
-            let nf = u.lane(l);
-            let rhof = u.rho[l] as f32;
-            let sigma = if p.ln.fresh[l] {
-                p.ln.sigma[l]
-            } else {
-                tukey_scale(s2[l], s0[l], u.rho[l])
-            };
-            // The mirror direction of the view (0, 0, 1) about n.
-            mv[0][l] = 2.0 * nf[2] * nf[0];
-            mv[1][l] = 2.0 * nf[2] * nf[1];
-            mv[2][l] = 2.0 * nf[2] * nf[2] - 1.0;
-            let spec_cut = if p.ln.redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
-            inv_c[l] = 1.0 / (TUKEY_C * sigma);
-            inv_s[l] = 1.0 / (spec_cut * sigma);
-            floor[l] = FLOOR_FRAC * rhof;
-            tukey[l] = if p.ln.state[l] == Lane::Iter { 1.0 } else { 0.0 };
-        }
-        // Pass B: new weights (Tukey for iterating lanes, unchanged otherwise), then
-        // their normal equations in a pass of their own: in one loop the ten sums and
-        // the seventeen constants outnumber the sixteen AVX2 registers, and sums that
-        // live in memory make every light wait on the last. Refilled lanes reweight
-        // from their start ([`irls_start`]).
-        let mut bbf = [Z; 3];
-        for a in 0..3 {
-            for l in 0..L {
-                bbf[a][l] = p.ln.b[a][l] as f32;
-            }
-        }
-        let consts = WeightConsts {
-            n: u.n,
-            mirror: mv,
-            b: bbf,
-            floor0: p.ln.floor,
-            floor,
-            inv_c,
-            inv_s,
-            tukey,
-            cone: SPECULAR_CONE_COS,
-            min_shading: MIN_SHADING,
-        };
-        {
-            let Packed { grey, dir, w, next, .. } = &mut *p;
-            let dir = [&dir[0][..], &dir[1][..], &dir[2][..]];
-            weight_pass::<FMA>(dir, &grey[..k], w, next, &consts);
-        }
-        let d = [&p.dir[0][..], &p.dir[1][..], &p.dir[2][..]];
-        let (a, bv, cnt) = normal_eq_any::<FMA>(&p.outer, d, &p.grey, Weights::Plane(&p.next));
-        let sol = lane_fit::solve(&a, &bv);
-        let mut moved = DZ;
-        for l in 0..L {
-            let [dx, dy, dz] = [
-                sol.b[0][l] - p.ln.b[0][l],
-                sol.b[1][l] - p.ln.b[1][l],
-                sol.b[2][l] - p.ln.b[2][l],
-            ];
-            moved[l] = (dx * dx + dy * dy + dz * dz).sqrt() / u.rho[l].max(1e-9);
-        }
-        for l in 0..L {
-            let solved = cnt[l] >= 3.0 && sol.ok[l];
-            match p.ln.state[l] {
-                Lane::Iter if !solved => {
-                    // Stop with the previous weights.
-                    p.ln.state[l] = Lane::Done;
-                    if p.ln.fresh[l] {
-                        p.start_weights(l);
-                    } else {
-                        for j in 0..k {
-                            p.next[j][l] = p.w[j][l];
-                        }
-                    }
-                }
-                Lane::Iter => {
-                    p.ln.iterations[l] += 1;
-                    for a in 0..3 {
-                        p.ln.b[a][l] = sol.b[a][l];
-                    }
-                    if moved[l] < CONVERGED || usize::from(p.ln.iterations[l]) >= MAX_ITERS {
-                        p.ln.state[l] = Lane::Done;
-                    }
-                }
-                Lane::Idle | Lane::Done => {}
-            }
-        }
-        std::mem::swap(&mut p.w, &mut p.next);
-        p.ln.fresh = [false; L];
-    }
-    p.pending.clear();
-    p.loaded = 0;
+    irls::reweight_tile::<FMA>(t, &mut reweight[..waiting], planes, slot0, out);
 }
 
 /// What to run on a tile.
@@ -1084,10 +610,8 @@ pub enum Op {
     Ls,
     /// `ls` in one pass over a whole row segment (needs [`TileJob::ls`]).
     LsOnePass,
-    /// Robust, phase 1 (and phase 2 for every packed block that fills).
+    /// Robust: both phases, on the tile.
     Robust,
-    /// Robust, phase 2: reweight every queued pixel (once per row).
-    Flush,
 }
 
 #[inline(always)]
@@ -1099,7 +623,7 @@ fn run_generic<const FMA: bool>(
     n: usize,
     want: &[bool],
     slot0: usize,
-    pack: &mut Packed,
+    planes: &mut IrlsPlanes,
     out: &mut RowOut<'_>,
 ) {
     match op {
@@ -1108,8 +632,7 @@ fn run_generic<const FMA: bool>(
             Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, &mut t.ls_acc, i0, n, want, slot0, out),
             None => ls_tile::<FMA>(job, t, i0, n, want, slot0, out),
         },
-        Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, pack, out),
-        Op::Flush => irls_lanes::<FMA>(pack, None, out),
+        Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, planes, out),
     }
 }
 
@@ -1128,10 +651,10 @@ macro_rules! kernel_build {
             n: usize,
             want: &[bool],
             slot0: usize,
-            pack: &mut Packed,
+            planes: &mut IrlsPlanes,
             out: &mut RowOut<'_>,
         ) {
-            run_generic::<true>(op, job, t, i0, n, want, slot0, pack, out);
+            run_generic::<true>(op, job, t, i0, n, want, slot0, planes, out);
         }
     };
 }
@@ -1186,24 +709,24 @@ pub fn dispatch(
     n: usize,
     want: &[bool],
     slot0: usize,
-    pack: &mut Packed,
+    planes: &mut IrlsPlanes,
     out: &mut RowOut<'_>,
 ) {
     #[cfg(target_arch = "x86_64")]
     if !portable && avx2_available() && super::lanes::avx512_available() {
         // SAFETY: `run_avx512` needs AVX2, FMA, AVX-512F and VL, all checked at run time
         // by `avx2_available` and `avx512_available` (is_x86_feature_detected).
-        unsafe { run_avx512(op, job, t, i0, n, want, slot0, pack, out) };
+        unsafe { run_avx512(op, job, t, i0, n, want, slot0, planes, out) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
     if !portable && avx2_available() {
         // SAFETY: `run_avx2` only needs the CPU to support AVX2 and FMA, which
         // `avx2_available` has just checked at run time (is_x86_feature_detected).
-        unsafe { run_avx2(op, job, t, i0, n, want, slot0, pack, out) };
+        unsafe { run_avx2(op, job, t, i0, n, want, slot0, planes, out) };
         return;
     }
-    run_generic::<false>(op, job, t, i0, n, want, slot0, pack, out);
+    run_generic::<false>(op, job, t, i0, n, want, slot0, planes, out);
 }
 
 #[cfg(test)]

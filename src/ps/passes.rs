@@ -215,12 +215,14 @@ pub fn start_scale_pass_avx2(dir: [&[V]; 3], grey: &[V], c: &ScaleConsts, upto: 
 /// Pass B's per-lane constants for one round.
 #[derive(Debug, Clone, Copy)]
 pub struct WeightConsts {
-    /// The unit normal, the mirror direction of the view about it and the scaled normal.
+    /// The unit normal and the albedo: a sample's residual is g − ρ·(n·l).
     pub n: [V; 3],
-    pub mirror: [V; 3],
-    pub b: [V; 3],
-    /// Phase 1's shadow floor, and this round's (a fraction of the current albedo).
-    pub floor0: V,
+    pub rho: V,
+    /// 2·n_z: a light's cosine to the mirror direction of the view (0, 0, 1) about n is
+    /// 2·n_z·(n·l) − l_z, so the specular cone needs no dot product of its own.
+    pub two_nz: V,
+    /// The larger of phase 1's shadow floor and this round's (a fraction of the current
+    /// albedo): a kept sample's grey is above both.
     pub floor: V,
     /// 1/(c·σ) outside the specular cone and 1/(c_spec·σ) inside it.
     pub inv_c: V,
@@ -331,10 +333,11 @@ pub fn scale_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], rgb: [&[V]; 3], c: &
 }
 
 /// Pass B over `k` lights: the new weights into `next` (`k` vectors, as `dir`, `grey`
-/// and `w`): Tukey for the reweighting lanes, the old weights for the rest. (The
-/// darker-half start is taken before a pixel has a lane: `block::irls_start`.)
+/// and `w`): Tukey for the reweighting lanes, the old weights for the rest; and, per
+/// lane, Σ next·r² with the residuals of the current normal (the weighted squares that
+/// the next round's scale starts from: see `block::irls::Reweight`).
 #[inline(always)]
-pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) {
+pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) -> V {
     #[cfg(target_arch = "x86_64")]
     if FMA {
         // SAFETY: as in `scale_pass`.
@@ -343,27 +346,29 @@ pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &
     }
     let k = grey.len();
     let (w, dir) = (&w[..k], [&dir[0][..k], &dir[1][..k], &dir[2][..k]]);
-    let (nv, mv, bbf) = (f8s(c.n), f8s(c.mirror), f8s(c.b));
-    let (floor0, floor) = (F8(c.floor0), F8(c.floor));
+    let nv = f8s(c.n);
+    let (rho, two_nz, floor) = (F8(c.rho), F8(c.two_nz), F8(c.floor));
     let (inv_c, inv_s, tukey) = (F8(c.inv_c), F8(c.inv_s), F8(c.tukey));
     let (cone, min_sh) = (F8::splat(c.cone), F8::splat(c.min_shading));
+    let mut q = ZF;
     for j in 0..k {
         let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
         let shading = dot3::<FMA>(nv, x, y, z);
-        let cos_m = dot3::<FMA>(mv, x, y, z);
+        let cos_m = two_nz * shading - z;
         let gv = F8(grey[j]);
-        let bw = gv.gt_select(floor0, ONE, ZF);
-        let r = gv - dot3::<FMA>(bbf, x, y, z);
+        let r = gv - rho * shading;
         // The tighter cut only for a positive residual inside the specular cone.
         let ic = r.gt_select(ZF, cos_m.gt_select(cone, inv_s, inv_c), inv_c);
         let u = r * ic;
         let tt = (ONE - u * u).max(ZF);
-        // Kept: unshadowed base sample, facing the light, above the floor.
-        let keep = bw.gt_select(ZF, shading.ge_select(min_sh, gv.gt_select(floor, ONE, ZF), ZF), ZF);
+        // Kept: above both floors (so unshadowed and usable) and facing the light.
+        let keep = gv.gt_select(floor, shading.ge_select(min_sh, ONE, ZF), ZF);
         let wt = keep * tt * tt;
         let wv = tukey.gt_select(ZF, wt, F8(w[j]));
         next[j] = wv.0;
+        q = (wv * r).mad::<FMA>(r, q);
     }
+    q.0
 }
 
 /// [`weight_pass`] in explicit AVX2 vectors.
@@ -373,7 +378,7 @@ pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) {
+pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) -> V {
     use super::lanes::{from_lanes, to_lanes};
     use std::arch::x86_64::*;
     let k = grey.len();
@@ -385,35 +390,32 @@ pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: 
     let min_sh = _mm256_set1_ps(c.min_shading);
     let tukey = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.tukey), z);
     let (n0, n1, n2) = (from_lanes(c.n[0]), from_lanes(c.n[1]), from_lanes(c.n[2]));
-    let (m0, m1, m2) = (
-        from_lanes(c.mirror[0]),
-        from_lanes(c.mirror[1]),
-        from_lanes(c.mirror[2]),
-    );
-    let (b0, b1, b2) = (from_lanes(c.b[0]), from_lanes(c.b[1]), from_lanes(c.b[2]));
-    let (floor0, floor) = (from_lanes(c.floor0), from_lanes(c.floor));
+    let (rho, two_nz, floor) = (from_lanes(c.rho), from_lanes(c.two_nz), from_lanes(c.floor));
     let (inv_c, inv_s) = (from_lanes(c.inv_c), from_lanes(c.inv_s));
+    let mut q = z;
     for j in 0..k {
         let (x, y, zz) = (from_lanes(xs[j]), from_lanes(ys[j]), from_lanes(zs[j]));
         let g = from_lanes(grey[j]);
         let shading = _mm256_fmadd_ps(n2, zz, _mm256_fmadd_ps(n1, y, _mm256_mul_ps(n0, x)));
-        let cos_m = _mm256_fmadd_ps(m2, zz, _mm256_fmadd_ps(m1, y, _mm256_mul_ps(m0, x)));
-        let above0 = _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor0);
-        let r = _mm256_sub_ps(g, _mm256_fmadd_ps(b2, zz, _mm256_fmadd_ps(b1, y, _mm256_mul_ps(b0, x))));
+        let cos_m = _mm256_fmsub_ps(two_nz, shading, zz);
+        let r = _mm256_fnmadd_ps(rho, shading, g);
         // The tighter cut only for a positive residual inside the specular cone.
         let specular = _mm256_and_ps(
             _mm256_cmp_ps::<_CMP_GT_OQ>(r, z),
             _mm256_cmp_ps::<_CMP_GT_OQ>(cos_m, cone),
         );
         let u = _mm256_mul_ps(r, _mm256_blendv_ps(inv_c, inv_s, specular));
-        let tt = _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(u, u)), z);
-        // Kept: unshadowed base sample, facing the light, above the floor. The weight is
-        // 0 or tt² (the lane type's keep·tt·tt with keep 0 or 1).
+        let tt = _mm256_max_ps(_mm256_fnmadd_ps(u, u, one), z);
+        // Kept: above both floors (so unshadowed and usable) and facing the light. The
+        // weight is 0 or tt² (the lane type's keep·tt·tt with keep 0 or 1).
         let keep = _mm256_and_ps(
-            _mm256_and_ps(above0, _mm256_cmp_ps::<_CMP_GE_OQ>(shading, min_sh)),
             _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor),
+            _mm256_cmp_ps::<_CMP_GE_OQ>(shading, min_sh),
         );
         let wt = _mm256_and_ps(keep, _mm256_mul_ps(tt, tt));
-        next[j] = to_lanes(_mm256_blendv_ps(from_lanes(w[j]), wt, tukey));
+        let wv = _mm256_blendv_ps(from_lanes(w[j]), wt, tukey);
+        next[j] = to_lanes(wv);
+        q = _mm256_fmadd_ps(_mm256_mul_ps(wv, r), r, q);
     }
+    to_lanes(q)
 }

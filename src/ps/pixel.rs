@@ -11,7 +11,8 @@
 //!    albedo and none beyond 2σ) the pixel is done: most diffuse pixels stop here.
 //! 3. Otherwise restart from the darker half of the samples (specular light only ever
 //!    adds, so the darker half is the cleaner start) and reweight with Tukey's biweight.
-//!    The scale is the rms of the current inliers (no sort: a sum). Positive residuals of
+//!    The scale is the weighted rms residual, Σ w·r² / Σ w over the current weights (no
+//!    sort: sums; until session 15 the rms of the samples with w > ½). Positive residuals of
 //!    lights within 45° of the mirror direction are cut at 2σ instead of 4.685σ: that is
 //!    where a specular lobe lands, and its broad tail is otherwise absorbed as a tilt.
 
@@ -294,19 +295,13 @@ fn irls(px: &PixelIn<'_>, s: &mut Scratch, mut b: Vec3, darker_start: bool) -> P
         let Some(n) = geom::normalize(b) else { break };
         let bf = f32v(b);
         kernel::residuals(px.dirs, bf, g, resid);
-        // The scale: rms of the current inliers when there is redundancy to spare; with
-        // few lights, of every unshadowed sample, so that one rejection cannot shrink the
-        // scale into the next (a spiral that makes neighbouring pixels settle apart).
+        // The scale: the weighted rms residual over the current weights when there is
+        // redundancy to spare (Σ w·r² / Σ w: the lanes take it from their normal
+        // equations, see `block::irls::Reweight`); with few lights, the rms of every
+        // unshadowed sample, so that one rejection cannot shrink the scale into the next
+        // (a spiral that makes neighbouring pixels settle apart).
         for ((sv, &wv), &bv) in sel.iter_mut().zip(w.iter()).zip(base.iter()) {
-            *sv = if redundant {
-                if wv > 0.5 {
-                    1.0
-                } else {
-                    0.0
-                }
-            } else {
-                bv
-            };
+            *sv = if redundant { wv } else { bv };
         }
         let (sw, sq) = kernel::weighted_sum_sq(resid, sel);
         let rhof = rho as f32;

@@ -5,7 +5,7 @@
 
 use rayon::prelude::*;
 
-use super::block::{self, LaneTile, Op, Packed, TileJob, TILE_PX};
+use super::block::{self, IrlsPlanes, LaneTile, Op, TileJob, TILE_PX};
 use super::gather_lanes::GatherLights;
 use super::lights::{DirSoa, LightRows};
 use super::ls_lanes::LsLights;
@@ -104,11 +104,11 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
             || {
                 (
                     LaneTile::new(pass.rows, pass.near.is_some()),
-                    Packed::new(pass.rows, pass.near.is_some()),
+                    IrlsPlanes::new(pass.rows.len()),
                     vec![false; w],
                 )
             },
-            |(tile, pack, want), (row, ((((normal, albedo), mask), conf), inl))| {
+            |(tile, planes, want), (row, ((((normal, albedo), mask), conf), inl))| {
                 match pass.mask {
                     Some(m) => want.copy_from_slice(&m.data[row * w..(row + 1) * w]),
                     None => want.fill(true),
@@ -127,7 +127,18 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                     counts: PassCounts::default(),
                 };
                 if job.ls.is_some() {
-                    block::dispatch(Op::LsOnePass, portable, &job, tile, row * w, w, want, 0, pack, &mut out);
+                    block::dispatch(
+                        Op::LsOnePass,
+                        portable,
+                        &job,
+                        tile,
+                        row * w,
+                        w,
+                        want,
+                        0,
+                        planes,
+                        &mut out,
+                    );
                 }
                 for c0 in (0..w).step_by(TILE_PX).filter(|_| job.ls.is_none()) {
                     let n = TILE_PX.min(w - c0);
@@ -135,10 +146,7 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                     if !wt.iter().any(|&v| v) {
                         continue;
                     }
-                    block::dispatch(op, portable, &job, tile, row * w + c0, n, wt, c0, pack, &mut out);
-                }
-                if op == Op::Robust {
-                    block::dispatch(Op::Flush, portable, &job, tile, 0, 0, &[], 0, pack, &mut out);
+                    block::dispatch(op, portable, &job, tile, row * w + c0, n, wt, c0, planes, &mut out);
                 }
                 out.counts
             },
