@@ -8,15 +8,14 @@
 //! planes `[light][lane]` per block of [`L`] pixels (grey, RGB), in L1/L2. For `robust`
 //! a clipped sample's grey is stored as −1: every weight of the solver is 0 on such a
 //! sample, so "usable" and "unshadowed" are tests on the grey against a threshold
-//! (−0.5, the shadow floor) and need no planes of their own, neither in the tile nor in
-//! the IRLS lanes.
+//! (−0.5, the shadow floor) and need no planes of their own.
 //!
 //! `robust` runs in two phases. Phase 1 (every block of the tile): the first fit over the
 //! usable samples, the shadow floor, the fit over the unshadowed samples and, in one fused
 //! pass, the residual statistics of the "looks like noise" test together with the colour
-//! albedo sums — a clean pixel (about 70%) is finished there. Phase 2: the pixels that
-//! need reweighting stream through eight IRLS lanes of their own ([`Packed`]), so that no
-//! lane is wasted on a pixel that is already done, each loaded straight from its tile.
+//! albedo sums — a clean pixel (about 70%) is finished there. Phase 2 ([`irls`]): the
+//! blocks with pixels that need reweighting take their IRLS rounds in place, on the tile's
+//! own planes, two passes a round.
 //!
 //! The kernels are `#[inline(always)]` and generic over `FMA`, so that [`dispatch`]
 //! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a
@@ -697,7 +696,7 @@ pub fn avx2_available() -> bool {
 }
 
 /// Run `op` on pixels `i0 .. i0 + n` of the tile (`want[p]`: solve pixel `p`); results
-/// land in `out[slot0 + p]` (packed pixels: in `out[slot]` when their block is solved).
+/// land in `out[slot0 + p]`.
 /// `portable` forces the baseline kernels.
 #[allow(unsafe_code)]
 pub fn dispatch(
