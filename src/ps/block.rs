@@ -573,32 +573,22 @@ fn robust_tile<const FMA: bool>(
         let res = results(&f, &u);
         // The finished lanes in one store per block; the others wait for an IRLS lane,
         // from a start taken here for the block's lanes together.
-        let mut keep = [false; L];
-        let mut queued = [false; L];
-        for l in 0..lanes {
-            let p = blk * L + l;
-            let done = !u.ok[l] | clean[l];
-            keep[l] = want[p] & done & res.good[l];
-            queued[l] = want[p] & !done;
-        }
-        if queued.iter().any(|&q| q) {
+        // As bit masks: a loop over the block's `lanes` flags stayed scalar.
+        let wanted = lane_bits(&want[blk * L..blk * L + lanes]);
+        let done = !lane_bits(&u.ok) | lane_bits(&clean);
+        let keep = wanted & done & lane_bits(&res.good);
+        let waits = wanted & !done;
+        if waits != 0 {
             let start = irls_start::<FMA>(t, blk, fit, floor, mean, cnt);
             // A start with no normal ends the pixel unsolved.
+            let mut queued = [false; L];
             for l in 0..L {
-                queued[l] &= start.unit.ok[l];
+                queued[l] = (waits >> l & 1 == 1) & start.unit.ok[l];
             }
             reweight[waiting] = Reweight::new(blk, &start, queued, floor, cnt);
             waiting += 1;
         }
-        out.put_block::<FMA>(
-            slot0 + blk * L,
-            lane_bits(&keep[..lanes]),
-            lanes,
-            &u.n,
-            &res.albedo,
-            &res.conf,
-            &res.inliers,
-        );
+        out.put_block::<FMA>(slot0 + blk * L, keep, lanes, &u.n, &res.albedo, &res.conf, &res.inliers);
     }
     irls::reweight_tile::<FMA>(t, &mut reweight[..waiting], planes, slot0, out);
 }

@@ -16,7 +16,7 @@
 //! The blocks of a tile take their rounds in turn, so that one block's passes run while
 //! another's 3×3 solve and square roots complete.
 
-use super::super::lane_fit::{self, Fit, Unit, D};
+use super::super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::super::lanes::{F8, L, ONE, V, Z, ZF};
 use super::super::normal_eq::{normal_eq_any, Weights};
 use super::super::passes::{scale_pass, start_scale_pass, weight_pass, ScaleConsts, WeightConsts};
@@ -45,12 +45,7 @@ pub(super) struct Start {
 pub(super) fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, floor: V, mean: V, nbase: V) -> Start {
     let k = t.k;
     let r = t.range(blk);
-    let mut redundant = [false; L];
-    let mut red = Z;
-    for l in 0..L {
-        redundant[l] = nbase[l] as usize >= MIN_REDUNDANT;
-        red[l] = if redundant[l] { 1.0 } else { 0.0 };
-    }
+    let (redundant, red) = redundant_lanes(nbase);
     let mut fit = *base;
     let mut dark = [false; L];
     if redundant.iter().any(|&v| v) {
@@ -92,6 +87,20 @@ pub(super) fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, 
         sigma[l] = tukey_scale(s2[l], s0[l], unit.rho[l]);
     }
     Start { fit, unit, upto, sigma }
+}
+
+/// The lanes with at least [`MIN_REDUNDANT`] base samples (counted in `nbase`), as flags
+/// and as 1 or 0. (Compared as f32: the count is a whole number, and its conversion to an
+/// integer was a hundred scalar instructions a block.)
+#[inline(always)]
+fn redundant_lanes(nbase: V) -> ([bool; L], V) {
+    let mut redundant = [false; L];
+    let mut red = Z;
+    for l in 0..L {
+        redundant[l] = nbase[l] >= MIN_REDUNDANT as f32;
+        red[l] = if redundant[l] { 1.0 } else { 0.0 };
+    }
+    (redundant, red)
 }
 
 /// The start weights' upper bound per lane: the mean for a darker-half start, +∞ for a
@@ -224,14 +233,8 @@ impl Reweight {
     /// Block `blk`'s lanes `queued` from `start`, with phase 1's shadow floor and base
     /// count.
     pub fn new(blk: usize, start: &Start, queued: [bool; L], floor: V, nbase: V) -> Self {
-        let mut redundant = [false; L];
-        let mut red = Z;
-        let mut spec_cut = Z;
-        for l in 0..L {
-            redundant[l] = nbase[l] as usize >= MIN_REDUNDANT;
-            red[l] = if redundant[l] { 1.0 } else { 0.0 };
-            spec_cut[l] = if redundant[l] { TUKEY_SPECULAR } else { TUKEY_C };
-        }
+        let (redundant, red) = redundant_lanes(nbase);
+        let spec_cut = F8(red).gt_select(ZF, F8::splat(TUKEY_SPECULAR), F8::splat(TUKEY_C)).0;
         Self {
             blk,
             b: start.fit.b,
@@ -340,7 +343,7 @@ fn round<const FMA: bool>(t: &LaneTile, rw: &mut Reweight, planes: &mut IrlsPlan
     };
     let (w, next) = planes.pair(blk, rw.flip);
     let q = weight_pass::<FMA>(d, g, w, next, &consts);
-    let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, dirs_of(&t.dir, t.near, k, blk), g, Weights::Plane(next));
+    let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, g, Weights::Plane(next));
     let sol = lane_fit::solve(&a, &bv);
     let mut solved = [false; L];
     let mut failed = false;
@@ -366,28 +369,50 @@ fn round<const FMA: bool>(t: &LaneTile, rw: &mut Reweight, planes: &mut IrlsPlan
             }
         }
     }
+    // Separate loops over one type each: mixed in one loop (f64, f32, u8, bool), the
+    // compiler left it scalar, eight times 56 instructions a round.
+    let mut moved = DZ;
+    let mut s2 = Z;
+    let mut s0 = Z;
     for l in 0..L {
         let delta = [
             sol.b[0][l] - rw.b[0][l],
             sol.b[1][l] - rw.b[1][l],
             sol.b[2][l] - rw.b[2][l],
         ];
-        let moved = (delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]).sqrt() / u.rho[l].max(1e-9);
+        moved[l] = (delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]).sqrt() / u.rho[l].max(1e-9);
         let h = |i: usize| f64::from(a[i][l]);
         let drop = h(0) * delta[0] * delta[0]
             + h(3) * delta[1] * delta[1]
             + h(5) * delta[2] * delta[2]
             + 2.0 * (h(1) * delta[0] * delta[1] + h(2) * delta[0] * delta[2] + h(4) * delta[1] * delta[2]);
-        let ok = solved[l];
-        let s2 = (f64::from(q[l]) - drop).max(0.0) as f32;
-        rw.s2[l] = if ok { s2 } else { rw.s2[l] };
-        rw.s0[l] = if ok { a[0][l] + a[3][l] + a[5][l] } else { rw.s0[l] };
-        for a in 0..3 {
-            rw.b[a][l] = if ok { sol.b[a][l] } else { rw.b[a][l] };
+        s2[l] = (f64::from(q[l]) - drop).max(0.0) as f32;
+        s0[l] = a[0][l] + a[3][l] + a[5][l];
+    }
+    let mut keep = Z;
+    for l in 0..L {
+        keep[l] = if solved[l] { 1.0 } else { 0.0 };
+    }
+    let ok = F8(keep);
+    rw.s2 = ok.gt_select(ZF, F8(s2), F8(rw.s2)).0;
+    rw.s0 = ok.gt_select(ZF, F8(s0), F8(rw.s0)).0;
+    // A select on the bits: written as `if`, it became a choice of address and a scalar
+    // load per lane.
+    let mut mask = [0u64; L];
+    for l in 0..L {
+        mask[l] = u64::from(solved[l]).wrapping_neg();
+    }
+    for a in 0..3 {
+        for l in 0..L {
+            let (new, old) = (sol.b[a][l].to_bits(), rw.b[a][l].to_bits());
+            rw.b[a][l] = f64::from_bits((new & mask[l]) | (old & !mask[l]));
         }
-        rw.iterations[l] += u8::from(ok);
-        let more = (moved >= CONVERGED) & (usize::from(rw.iterations[l]) < MAX_ITERS);
-        rw.iterating[l] = ok & more;
+    }
+    for l in 0..L {
+        rw.iterations[l] += u8::from(solved[l]);
+    }
+    for l in 0..L {
+        rw.iterating[l] = solved[l] & (moved[l] >= CONVERGED) & (rw.iterations[l] < MAX_ITERS as u8);
     }
     rw.first = false;
     rw.flip = !rw.flip;
