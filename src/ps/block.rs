@@ -460,11 +460,13 @@ fn robust_tile<const FMA: bool>(
     for blk in 0..nb {
         let lanes = (n - blk * L).min(L);
         let live = &mut live[blk];
-        for l in 0..lanes {
-            live[l] = want[blk * L + l];
-        }
-        if !live.iter().any(|&v| v) {
+        // From bits: a loop over the block's `lanes` flags stays scalar.
+        let wanted = lane_bits(&want[blk * L..blk * L + lanes]);
+        if wanted == 0 {
             continue;
+        }
+        for l in 0..L {
+            live[l] = wanted >> l & 1 == 1;
         }
         // Pass 1: the first fit over every usable sample: the projection from the gather
         // where nothing is clipped (the common case), else the normal equations.
@@ -487,9 +489,9 @@ fn robust_tile<const FMA: bool>(
             let rho0 = (x * x + y * y + z * z).sqrt();
             let dark = !job.keep_dark && rho0 < DARK_ALBEDO;
             live[l] = live[l] & (cnt[l] >= 3.0) & sol.ok[l] & !dark;
-            if live[l] {
-                floor[blk][l] = (FLOOR_FRAC * rho0 as f32).max(1e-5);
-            }
+            // A value select, not a store under a branch (which stayed scalar).
+            let f = (FLOOR_FRAC * rho0 as f32).max(1e-5);
+            floor[blk][l] = if live[l] { f } else { f32::INFINITY };
         }
     }
     // Pass 2: the fit over the base samples (usable and above the shadow floor).

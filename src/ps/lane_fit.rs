@@ -72,6 +72,23 @@ impl Fit {
     }
 }
 
+/// `dst` takes `src`'s lanes where `take` is set. A select on the bits: written as a
+/// store under `if` (or as `if` between the two), it became a choice of address and a
+/// scalar load per lane.
+#[inline(always)]
+pub fn take_lanes(dst: &mut [D; 3], src: &[D; 3], take: &[bool; L]) {
+    let mut mask = [0u64; L];
+    for l in 0..L {
+        mask[l] = u64::from(take[l]).wrapping_neg();
+    }
+    for a in 0..3 {
+        for l in 0..L {
+            let (new, old) = (src[a][l].to_bits(), dst[a][l].to_bits());
+            dst[a][l] = f64::from_bits((new & mask[l]) | (old & !mask[l]));
+        }
+    }
+}
+
 /// Unit normals and albedos of a [`Fit`].
 #[derive(Debug, Clone, Copy)]
 pub struct Unit {

@@ -58,12 +58,8 @@ pub(super) fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, 
         let sol = lane_fit::solve(&a, &bv);
         for l in 0..L {
             dark[l] = redundant[l] & (cnt[l] >= 3.0) & sol.ok[l];
-            if dark[l] {
-                for a in 0..3 {
-                    fit.b[a][l] = sol.b[a][l];
-                }
-            }
         }
+        lane_fit::take_lanes(&mut fit.b, &sol.b, &dark);
     }
     for l in 0..L {
         fit.ok[l] = true;
@@ -396,18 +392,7 @@ fn round<const FMA: bool>(t: &LaneTile, rw: &mut Reweight, planes: &mut IrlsPlan
     let ok = F8(keep);
     rw.s2 = ok.gt_select(ZF, F8(s2), F8(rw.s2)).0;
     rw.s0 = ok.gt_select(ZF, F8(s0), F8(rw.s0)).0;
-    // A select on the bits: written as `if`, it became a choice of address and a scalar
-    // load per lane.
-    let mut mask = [0u64; L];
-    for l in 0..L {
-        mask[l] = u64::from(solved[l]).wrapping_neg();
-    }
-    for a in 0..3 {
-        for l in 0..L {
-            let (new, old) = (sol.b[a][l].to_bits(), rw.b[a][l].to_bits());
-            rw.b[a][l] = f64::from_bits((new & mask[l]) | (old & !mask[l]));
-        }
-    }
+    lane_fit::take_lanes(&mut rw.b, &sol.b, &solved);
     for l in 0..L {
         rw.iterations[l] += u8::from(solved[l]);
     }
