@@ -1,20 +1,20 @@
 //! The robust solver's passes over the lights that are not normal equations: phase 1's
 //! fused pass over the base samples (the clean test's residual statistics and the finish
-//! sums), and the two IRLS passes, (A) the residual scale and the finish sums, (B) the
-//! new weights. Each is written twice: on the lane type (the portable build) and in
-//! explicit AVX2 vectors (the AVX2 builds).
+//! sums), the IRLS start's residual scale, and the IRLS weight pass (B). Each is written
+//! twice: on the lane type (the portable build) and in explicit AVX2 vectors (the AVX2
+//! builds).
 //!
 //! Written on the lane type only, inside the one large kernel function, the compiler
 //! kept the accumulators and constants in the sixteen registers by moving accumulators
 //! from register to register on every light (six to ten moves per light, and how many
 //! changed with unrelated code), reloaded constants it had spilled, and checked the
 //! bounds of pass B's output on every light: 27–33, 48 and 51 instructions per light
-//! and block of eight lanes. Here the constants are read from
-//! memory as operands and the accumulators are named registers. The arithmetic is the
-//! lane-type passes' of [`super::block`], operation for operation, so the normals are
-//! bit-identical (`block::tests::lanes_match_the_per_pixel_reference` and
+//! and block of eight lanes (for the fused pass, a residual pass since removed, and B).
+//! Here the constants are read from memory as operands and the accumulators are named
+//! registers. Each AVX2 version is its lane-type version operation for operation, up to
+//! the fused multiply-adds (`block::tests::lanes_match_the_per_pixel_reference` and
 //! `tests/ps_bars.rs::every_kernel_build_gives_the_same_normals` hold them to the
-//! portable build).
+//! per-pixel reference and to the portable build).
 
 use super::lanes::{dot3, f8s, vs, F8, ONE, V, ZF};
 
@@ -44,7 +44,8 @@ pub struct BaseSums {
 pub fn base_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts) -> BaseSums {
     #[cfg(target_arch = "x86_64")]
     if FMA {
-        // SAFETY: as in `scale_pass`.
+        // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2` and
+        // `block::run_avx512`, which run after a run-time AVX2 + FMA check.
         #[allow(unsafe_code)]
         return unsafe { base_pass_avx2(dir, grey, rgb, c) };
     }
@@ -126,7 +127,7 @@ pub fn base_pass_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts
     }
 }
 
-/// Pass A's per-lane constants for one round.
+/// The residual-scale pass's per-lane constants ([`start_scale_pass`]).
 #[derive(Debug, Clone, Copy)]
 pub struct ScaleConsts {
     /// The current scaled normal.
@@ -139,27 +140,16 @@ pub struct ScaleConsts {
     pub redundant: V,
 }
 
-/// Pass A's sums, per lane: Σ sel·r² (the scale), then the finish sums with the current
-/// weights: Σ w·s·x_c, Σ w·s², Σ w, Σ w·r² and the inliers (w > ½).
-#[derive(Debug, Clone, Copy)]
-pub struct ScaleSums {
-    pub s2: V,
-    pub num: [V; 3],
-    pub den: V,
-    pub wsum: V,
-    pub res2: V,
-    pub inliers: V,
-}
-
-/// The residual scale of the IRLS start ([`super::block`]): pass A's `s2` and inlier
-/// count over the start weights (the base samples, above `floor0`, and of those the ones
-/// not above `upto`), formed here from the grey instead of read from a plane; the
-/// arithmetic is pass A's, operation for operation.
+/// The residual scale's sums of the IRLS start (`block::irls`): Σ sel·r² and the count
+/// of the start weights (the base samples, above `floor0`, and of those the ones not
+/// above `upto`), formed from the grey; `sel` is the start weights for a redundant lane
+/// and every base sample for the others (with `upto` = +∞, every base sample for all:
+/// the scale of a lane with few lights in later rounds).
 #[inline(always)]
 pub fn start_scale_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], c: &ScaleConsts, upto: V) -> (V, V) {
     #[cfg(target_arch = "x86_64")]
     if FMA {
-        // SAFETY: as in `scale_pass`.
+        // SAFETY: as in `base_pass`.
         #[allow(unsafe_code)]
         return unsafe { start_scale_pass_avx2(dir, grey, c, upto) };
     }
@@ -234,104 +224,6 @@ pub struct WeightConsts {
     pub min_shading: f32,
 }
 
-/// Pass A over `k` lights: `dir`, `grey`, `w` and `rgb` hold `k` vectors each.
-#[inline(always)]
-pub fn scale_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], rgb: [&[V]; 3], c: &ScaleConsts) -> ScaleSums {
-    #[cfg(target_arch = "x86_64")]
-    if FMA {
-        // SAFETY: `FMA` kernels are compiled only inside `block::run_avx2` and
-        // `block::run_avx512`, which run after a run-time AVX2 + FMA check.
-        #[allow(unsafe_code)]
-        return unsafe { scale_pass_avx2(dir, grey, w, rgb, c) };
-    }
-    let k = grey.len();
-    let (w, dir) = (&w[..k], [&dir[0][..k], &dir[1][..k], &dir[2][..k]]);
-    let rgb = [&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]];
-    let (bbf, nvf) = (f8s(c.b), f8s(c.n));
-    let (floor0, red, half) = (F8(c.floor0), F8(c.redundant), F8::splat(0.5));
-    let mut s2 = ZF;
-    let mut num = [ZF; 3];
-    let (mut den, mut wsum, mut res2, mut inl) = (ZF, ZF, ZF, ZF);
-    for j in 0..k {
-        let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
-        let gv = F8(grey[j]);
-        let wj = F8(w[j]);
-        let r = gv - dot3::<FMA>(bbf, x, y, z);
-        let base = gv.gt_select(floor0, ONE, ZF);
-        let sel = red.gt_select(ZF, wj.gt_select(half, ONE, ZF), base);
-        s2 = (sel * r).mad::<FMA>(r, s2);
-        let s = dot3::<FMA>(nvf, x, y, z).max(ZF);
-        let ws = wj * s;
-        num[0] = ws.mad::<FMA>(F8(rgb[0][j]), num[0]);
-        num[1] = ws.mad::<FMA>(F8(rgb[1][j]), num[1]);
-        num[2] = ws.mad::<FMA>(F8(rgb[2][j]), num[2]);
-        den = ws.mad::<FMA>(s, den);
-        wsum = wsum + wj;
-        res2 = (wj * r).mad::<FMA>(r, res2);
-        inl = inl + wj.gt_select(half, ONE, ZF);
-    }
-    ScaleSums {
-        s2: s2.0,
-        num: vs(num),
-        den: den.0,
-        wsum: wsum.0,
-        res2: res2.0,
-        inliers: inl.0,
-    }
-}
-
-/// [`scale_pass`] in explicit AVX2 vectors.
-///
-/// # Safety
-/// The CPU must support AVX2 and FMA.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline(never)]
-pub fn scale_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], rgb: [&[V]; 3], c: &ScaleConsts) -> ScaleSums {
-    use super::lanes::{from_lanes, lanes_of, to_lanes};
-    use std::arch::x86_64::*;
-    let k = grey.len();
-    let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
-    let (w, rr, gg, bb) = (&w[..k], &rgb[0][..k], &rgb[1][..k], &rgb[2][..k]);
-    let z = _mm256_setzero_ps();
-    let one = _mm256_set1_ps(1.0);
-    let half = _mm256_set1_ps(0.5);
-    let red = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.redundant), z);
-    let (b0, b1, b2) = (from_lanes(c.b[0]), from_lanes(c.b[1]), from_lanes(c.b[2]));
-    let (n0, n1, n2) = (from_lanes(c.n[0]), from_lanes(c.n[1]), from_lanes(c.n[2]));
-    let floor0 = from_lanes(c.floor0);
-    let (mut s2, mut num0, mut num1, mut num2) = (z, z, z, z);
-    let (mut den, mut wsum, mut res2, mut inl) = (z, z, z, z);
-    for j in 0..k {
-        let (x, y, zz) = (from_lanes(xs[j]), from_lanes(ys[j]), from_lanes(zs[j]));
-        let g = from_lanes(grey[j]);
-        let wj = from_lanes(w[j]);
-        let r = _mm256_sub_ps(g, _mm256_fmadd_ps(b2, zz, _mm256_fmadd_ps(b1, y, _mm256_mul_ps(b0, x))));
-        let base = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, floor0), one);
-        let inlier = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(wj, half), one);
-        let sel = _mm256_blendv_ps(base, inlier, red);
-        s2 = _mm256_fmadd_ps(_mm256_mul_ps(sel, r), r, s2);
-        let dot = _mm256_fmadd_ps(n2, zz, _mm256_fmadd_ps(n1, y, _mm256_mul_ps(n0, x)));
-        let s = _mm256_max_ps(dot, z);
-        let ws = _mm256_mul_ps(wj, s);
-        num0 = _mm256_fmadd_ps(ws, from_lanes(rr[j]), num0);
-        num1 = _mm256_fmadd_ps(ws, from_lanes(gg[j]), num1);
-        num2 = _mm256_fmadd_ps(ws, from_lanes(bb[j]), num2);
-        den = _mm256_fmadd_ps(ws, s, den);
-        wsum = _mm256_add_ps(wsum, wj);
-        res2 = _mm256_fmadd_ps(_mm256_mul_ps(wj, r), r, res2);
-        inl = _mm256_add_ps(inl, inlier);
-    }
-    ScaleSums {
-        s2: to_lanes(s2),
-        num: lanes_of([num0, num1, num2]),
-        den: to_lanes(den),
-        wsum: to_lanes(wsum),
-        res2: to_lanes(res2),
-        inliers: to_lanes(inl),
-    }
-}
-
 /// Pass B over `k` lights: the new weights into `next` (`k` vectors, as `dir`, `grey`
 /// and `w`): Tukey for the reweighting lanes, the old weights for the rest; and, per
 /// lane, Σ next·r² with the residuals of the current normal (the weighted squares that
@@ -340,7 +232,7 @@ pub fn scale_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], rgb: [&[V]; 3], c: &
 pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) -> V {
     #[cfg(target_arch = "x86_64")]
     if FMA {
-        // SAFETY: as in `scale_pass`.
+        // SAFETY: as in `base_pass`.
         #[allow(unsafe_code)]
         return unsafe { weight_pass_avx2(dir, grey, w, next, c) };
     }

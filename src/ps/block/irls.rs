@@ -19,13 +19,13 @@
 use super::super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::super::lanes::{F8, L, ONE, V, Z, ZF};
 use super::super::normal_eq::{normal_eq_any, Weights};
-use super::super::passes::{scale_pass, start_scale_pass, weight_pass, ScaleConsts, WeightConsts};
+use super::super::passes::{start_scale_pass, weight_pass, ScaleConsts, WeightConsts};
 use super::super::pixel::{
     CONVERGED, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C,
     TUKEY_SPECULAR,
 };
 use super::super::row_out::RowOut;
-use super::{dirs_of, results, Finish, LaneTile, BLOCKS};
+use super::{dirs_of, finish_pass, results, LaneTile, BLOCKS};
 
 /// Where a block's lanes start reweighting: the darker half of the base samples (specular
 /// light only ever adds) where there are enough of them and they give a fit, else every
@@ -193,7 +193,6 @@ pub(super) struct Reweight {
     s0: V,
     floor: V,
     nbase: V,
-    red: V,
     redundant: [bool; L],
     /// The tighter cut of a positive residual in the specular cone (Tukey's c for a lane
     /// that is not redundant).
@@ -218,7 +217,6 @@ impl Reweight {
         s0: Z,
         floor: Z,
         nbase: Z,
-        red: Z,
         redundant: [false; L],
         spec_cut: Z,
         upto: Z,
@@ -242,7 +240,6 @@ impl Reweight {
             s0: Z,
             floor,
             nbase,
-            red,
             redundant,
             spec_cut,
             upto: start.upto,
@@ -416,20 +413,7 @@ fn finish<const FMA: bool>(t: &LaneTile, rw: &Reweight, planes: &mut IrlsPlanes,
     let fit = Fit { b: rw.b, ok: rw.queued };
     let u = fit.unit();
     let (w, _) = planes.pair(blk, rw.flip);
-    let consts = ScaleConsts {
-        b: fit.to_f32(),
-        n: u.n,
-        floor0: rw.floor,
-        redundant: rw.red,
-    };
-    let sums = scale_pass::<FMA>(d, g, w, rgb, &consts);
-    let f = Finish {
-        num: sums.num,
-        den: sums.den,
-        wsum: sums.wsum,
-        res2: sums.res2,
-        inliers: sums.inliers,
-    };
+    let f = finish_pass::<FMA>(d, g, rgb, Some(w), false, u.n, u.rho_f32());
     let res = results(&f, &u);
     for l in 0..L {
         if rw.queued[l] {
