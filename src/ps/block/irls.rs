@@ -374,12 +374,8 @@ fn round<const FMA: bool>(t: &LaneTile, rw: &mut Reweight, planes: &mut IrlsPlan
             sol.b[2][l] - rw.b[2][l],
         ];
         moved[l] = (delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]).sqrt() / u.rho[l].max(1e-9);
-        let h = |i: usize| f64::from(a[i][l]);
-        let drop = h(0) * delta[0] * delta[0]
-            + h(3) * delta[1] * delta[1]
-            + h(5) * delta[2] * delta[2]
-            + 2.0 * (h(1) * delta[0] * delta[1] + h(2) * delta[0] * delta[2] + h(4) * delta[1] * delta[2]);
-        s2[l] = (f64::from(q[l]) - drop).max(0.0) as f32;
+        let h = [0, 1, 2, 3, 4, 5].map(|i| f64::from(a[i][l]));
+        s2[l] = squares_at_minimum(q[l], &h, delta);
         s0[l] = a[0][l] + a[3][l] + a[5][l];
     }
     let mut keep = Z;
@@ -400,6 +396,17 @@ fn round<const FMA: bool>(t: &LaneTile, rw: &mut Reweight, planes: &mut IrlsPlan
     rw.flip = !rw.flip;
 }
 
+/// The weighted squares Q(b′) = Σ w·(g − b′·l)² at the minimiser b′ = b + δ of Q, from
+/// Q(b) = `q` and the Hessian's upper triangle `h` = Σ w·l·lᵀ (xx, xy, xz, yy, yz, zz):
+/// Q(b′) = Q(b) − δᵀ·h·δ (a quadratic about its minimum), never below 0.
+#[inline(always)]
+fn squares_at_minimum(q: f32, h: &[f64; 6], delta: [f64; 3]) -> f32 {
+    let [dx, dy, dz] = delta;
+    let drop =
+        h[0] * dx * dx + h[3] * dy * dy + h[5] * dz * dz + 2.0 * (h[1] * dx * dy + h[2] * dx * dz + h[4] * dy * dz);
+    (f64::from(q) - drop).max(0.0) as f32
+}
+
 /// Block `rw`'s results: the finish sums over its final weights, into `out`.
 #[inline(always)]
 fn finish<const FMA: bool>(t: &LaneTile, rw: &Reweight, planes: &mut IrlsPlanes, slot0: usize, out: &mut RowOut<'_>) {
@@ -418,6 +425,63 @@ fn finish<const FMA: bool>(t: &LaneTile, rw: &Reweight, planes: &mut IrlsPlanes,
     for l in 0..L {
         if rw.queued[l] {
             res.put(out, slot0 + blk * L + l, &u, l, rw.iterations[l].max(1));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The next round's scale without a pass: the squares at the weighted fit, from
+        /// the squares at any other normal and the normal equations, match the squares
+        /// summed sample by sample.
+        #[test]
+        fn squares_at_the_fit_follow_from_the_sums(
+            samples in proptest::collection::vec(
+                ((-1.0f64..1.0, -1.0f64..1.0, 0.2f64..1.0), 0.0f64..1.0, 0.0f64..1.0),
+                3..40,
+            ),
+            b in (-1.0f64..1.0, -1.0f64..1.0, 0.0f64..1.0),
+        ) {
+            let lights: Vec<([f64; 3], f64, f64)> = samples
+                .iter()
+                .map(|&((x, y, z), g, w)| {
+                    let n = (x * x + y * y + z * z).sqrt();
+                    ([x / n, y / n, z / n], g, w)
+                })
+                .collect();
+            let b = [b.0, b.1, b.2];
+            let mut h = [0.0; 6];
+            let mut c = [0.0; 3];
+            for &(l, g, w) in &lights {
+                let idx = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
+                for (k, &(i, j)) in idx.iter().enumerate() {
+                    h[k] += w * l[i] * l[j];
+                }
+                for i in 0..3 {
+                    c[i] += w * g * l[i];
+                }
+            }
+            let a = [[h[0], h[1], h[2]], [h[1], h[3], h[4]], [h[2], h[4], h[5]]];
+            let Some(fit) = crate::geom::solve3(a, c) else { return Ok(()) };
+            let squares = |p: [f64; 3]| -> f64 {
+                lights
+                    .iter()
+                    .map(|&(l, g, w)| {
+                        let r = g - (p[0] * l[0] + p[1] * l[1] + p[2] * l[2]);
+                        w * r * r
+                    })
+                    .sum()
+            };
+            let delta = [fit[0] - b[0], fit[1] - b[1], fit[2] - b[2]];
+            let got = f64::from(squares_at_minimum(squares(b) as f32, &h, delta));
+            let want = squares(fit);
+            // f32 rounding of Q(b), relative to Q(b), and of the result.
+            let tol = 1e-6 * squares(b) + 1e-6 * want + 1e-9;
+            prop_assert!((got - want).abs() <= tol, "{got} vs {want} (tol {tol})");
         }
     }
 }
