@@ -457,16 +457,18 @@ fn robust_tile<const FMA: bool>(
     let mut live = [[false; L]; BLOCKS];
     let mut floor = [[f32::INFINITY; L]; BLOCKS];
     let mut all_usable = [false; BLOCKS];
+    // Each block's wanted lanes as bits: a loop over the block's `lanes` flags stays
+    // scalar.
+    let mut wanted = [0u32; BLOCKS];
     for blk in 0..nb {
         let lanes = (n - blk * L).min(L);
         let live = &mut live[blk];
-        // From bits: a loop over the block's `lanes` flags stays scalar.
-        let wanted = lane_bits(&want[blk * L..blk * L + lanes]);
-        if wanted == 0 {
+        wanted[blk] = lane_bits(&want[blk * L..blk * L + lanes]);
+        if wanted[blk] == 0 {
             continue;
         }
         for l in 0..L {
-            live[l] = wanted >> l & 1 == 1;
+            live[l] = wanted[blk] >> l & 1 == 1;
         }
         // Pass 1: the first fit over every usable sample: the projection from the gather
         // where nothing is clipped (the common case), else the normal equations.
@@ -529,7 +531,7 @@ fn robust_tile<const FMA: bool>(
     let mut waiting = 0;
     for blk in 0..nb {
         let lanes = (n - blk * L).min(L);
-        if !(0..lanes).any(|l| want[blk * L + l]) {
+        if wanted[blk] == 0 {
             continue;
         }
         let (fit, cnt, floor) = (&fits[blk], counts[blk], floor[blk]);
@@ -575,11 +577,9 @@ fn robust_tile<const FMA: bool>(
         let res = results(&f, &u);
         // The finished lanes in one store per block; the others wait for an IRLS lane,
         // from a start taken here for the block's lanes together.
-        // As bit masks: a loop over the block's `lanes` flags stayed scalar.
-        let wanted = lane_bits(&want[blk * L..blk * L + lanes]);
         let done = !lane_bits(&u.ok) | lane_bits(&clean);
-        let keep = wanted & done & lane_bits(&res.good);
-        let waits = wanted & !done;
+        let keep = wanted[blk] & done & lane_bits(&res.good);
+        let waits = wanted[blk] & !done;
         if waits != 0 {
             let start = irls_start::<FMA>(t, blk, fit, floor, mean, cnt);
             // A start with no normal ends the pixel unsolved.

@@ -37,6 +37,9 @@ pub(super) struct Start {
     /// The start weights' upper bound per lane (see [`start_weight`]).
     upto: V,
     sigma: V,
+    /// The lanes with [`MIN_REDUNDANT`] base samples ([`redundant_lanes`]), as 1 or 0.
+    redundant: [bool; L],
+    red: V,
 }
 
 /// The [`Start`] of block `blk`'s lanes from their base fit, shadow floor, mean base
@@ -82,7 +85,14 @@ pub(super) fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, 
     for l in 0..L {
         sigma[l] = tukey_scale(s2[l], s0[l], unit.rho[l]);
     }
-    Start { fit, unit, upto, sigma }
+    Start {
+        fit,
+        unit,
+        upto,
+        sigma,
+        redundant,
+        red,
+    }
 }
 
 /// The lanes with at least [`MIN_REDUNDANT`] base samples (counted in `nbase`), as flags
@@ -227,8 +237,9 @@ impl Reweight {
     /// Block `blk`'s lanes `queued` from `start`, with phase 1's shadow floor and base
     /// count.
     pub fn new(blk: usize, start: &Start, queued: [bool; L], floor: V, nbase: V) -> Self {
-        let (redundant, red) = redundant_lanes(nbase);
-        let spec_cut = F8(red).gt_select(ZF, F8::splat(TUKEY_SPECULAR), F8::splat(TUKEY_C)).0;
+        let spec_cut = F8(start.red)
+            .gt_select(ZF, F8::splat(TUKEY_SPECULAR), F8::splat(TUKEY_C))
+            .0;
         Self {
             blk,
             b: start.fit.b,
@@ -240,7 +251,7 @@ impl Reweight {
             s0: Z,
             floor,
             nbase,
-            redundant,
+            redundant: start.redundant,
             spec_cut,
             upto: start.upto,
             first: true,
