@@ -35,10 +35,12 @@ pub const SPECULAR_CONE_COS: f32 = std::f32::consts::FRAC_1_SQRT_2;
 pub const MIN_SHADING: f32 = 0.03;
 /// IRLS iterations at most; most pixels converge in 2–3.
 pub const MAX_ITERS: usize = 8;
-/// Stop when the scaled normal moves less than this (relative to the albedo), about 0.17°.
-/// 1e-3 took 3.09 iterations on the bench scene, 3e-3 takes 2.29 (robust about 6% faster), and
-/// the normals moved by at most 0.01° on every measured set (`docs/solver.md`).
-pub const CONVERGED: f64 = 3e-3;
+/// Stop when the scaled normal moves less than this (relative to the albedo), about 0.57°.
+/// 1e-3 took 3.09 iterations on the bench scene and 3e-3 took 2.29; 1e-2 takes 1.35, and
+/// robust runs 11% fewer instructions. What it costs (`docs/solver.md`, session 16): the
+/// simulator's mean error 0.267° → 0.277° (p95 0.73° → 0.80°), and the psmImages normals
+/// move by 0.08° on average.
+pub const CONVERGED: f64 = 1e-2;
 /// "Looks like noise": rms residual at most this fraction of the albedo...
 pub const CLEAN_RMS: f32 = 0.015;
 /// ...and no residual beyond this many σ.
