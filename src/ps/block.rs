@@ -723,15 +723,16 @@ pub fn dispatch(
 #[cfg(test)]
 mod tests {
     use super::super::solve::{self, Pass};
+    use super::super::tile::NearGeometry;
     use super::super::{light_rows, synth, Method};
     use crate::geom;
     use crate::rgbn::Rgbn;
 
     /// The lane-wise solvers (AVX2 + FMA where the CPU has them, and the portable ones)
     /// give the per-pixel reference's answers on a stack with shadows, speculars and
-    /// clipping, row widths that leave partial tiles and blocks included. The second
-    /// stack's rows span two of ls's chunks (the second partial), and its 33 lights
-    /// end in a group of one.
+    /// clipping, row widths that leave partial tiles and blocks included, and `ls` with
+    /// near lights as well. The second stack's rows span two of ls's chunks (the second
+    /// partial), and its 33 lights end in a group of one.
     #[test]
     fn lanes_match_the_per_pixel_reference() {
         for (w, h, k) in [(83, 41, 20), (301, 9, 33)] {
@@ -742,14 +743,35 @@ mod tests {
     fn lanes_match_on(w: usize, h: usize, k: usize) {
         let (stack, lights) = synth::stack(w, h, k, 3).unwrap();
         let rows = light_rows(&stack, &lights).unwrap();
-        for method in [Method::Ls, Method::Robust] {
+        // The same lights placed three image widths from the centre, for the tile path
+        // of near lights (`ls` has no one-pass solve there).
+        let reference_px = [w as f64 / 2.0, -(h as f64) / 2.0, 0.0];
+        let reach = 3.0 * w as f64;
+        let positions: Vec<geom::Vec3> = rows
+            .dir
+            .iter()
+            .map(|d| {
+                [
+                    reference_px[0] + reach * d[0],
+                    reference_px[1] + reach * d[1],
+                    reach * d[2],
+                ]
+            })
+            .collect();
+        let depth = vec![0.0f32; w * h];
+        let geo = NearGeometry {
+            positions: &positions,
+            depth: &depth,
+            reference: reference_px,
+        };
+        for (method, near) in [(Method::Ls, None), (Method::Robust, None), (Method::Ls, Some(geo))] {
             let pass = Pass {
                 stack: &stack,
                 rows: &rows,
                 mask: None,
                 exclude: &[],
                 method,
-                near: None,
+                near,
             };
             let mut reference = Rgbn::empty(stack.width, stack.height);
             solve::run_reference(&pass, &mut reference);
@@ -767,9 +789,11 @@ mod tests {
                         sum += e;
                         n += 1;
                         if method == Method::Ls {
-                            // ls takes its residual from sums (Σg² − bᵀMb), not per sample.
+                            // The one-pass ls takes its residual from sums (Σg² − bᵀMb), not
+                            // per sample; the near lights' tile path sums it per sample.
+                            let tol = if near.is_some() { 2e-3 } else { 0.02 };
                             let (a, b) = (lanes.confidence[i], reference.confidence[i]);
-                            assert!((a - b).abs() <= 0.02, "ls confidence {a} vs {b}");
+                            assert!((a - b).abs() <= tol, "ls confidence {a} vs {b}");
                         }
                         for c in 0..3 {
                             let (a, b) = (lanes.albedo[i][c], reference.albedo[i][c]);
