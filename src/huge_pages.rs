@@ -178,16 +178,86 @@ fn unmap(p: *mut u8, size: usize) {
     let _ = (off, size);
 }
 
+/// Freed mappings are kept for the next block of the same length, up to this many bytes
+/// in all: a fresh mapping faults and is zeroed page by page (at 8.5–9 GB/s here), a
+/// kept one is cleared with a memset (18 GB/s) only where the caller asks for zeroes.
+/// The styles allocate and free planes of the same few sizes all the time; before
+/// mappings were kept, `rgbn render --style all` at 1024×768 spent twice the system time
+/// (1.0 s against 0.5 s) of the system allocator, which reuses its heap below 32 MiB.
+pub const KEEP_BYTES: usize = 128 << 20;
+const KEEP_SLOTS: usize = 16;
+
+/// The kept mappings: start (on a huge page) and length, `(0, 0)` for an empty slot.
+struct Kept {
+    slots: [(usize, usize); KEEP_SLOTS],
+    bytes: usize,
+}
+
+static KEPT: std::sync::Mutex<Kept> = std::sync::Mutex::new(Kept {
+    slots: [(0, 0); KEEP_SLOTS],
+    bytes: 0,
+});
+
+fn kept() -> std::sync::MutexGuard<'static, Kept> {
+    KEPT.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// A kept mapping of exactly `len` bytes, taken out of the cache.
+fn take_kept(len: usize) -> Option<usize> {
+    let mut k = kept();
+    let i = k.slots.iter().position(|&(base, l)| base != 0 && l == len)?;
+    let (base, _) = k.slots[i];
+    k.slots[i] = (0, 0);
+    k.bytes -= len;
+    Some(base)
+}
+
+/// Keep a freed mapping for reuse if there is room; whether it was kept.
+fn keep(base: usize, len: usize) -> bool {
+    let mut k = kept();
+    if k.bytes + len > KEEP_BYTES {
+        return false;
+    }
+    let Some(i) = k.slots.iter().position(|&(b, _)| b == 0) else {
+        return false;
+    };
+    k.slots[i] = (base, len);
+    k.bytes += len;
+    true
+}
+
+/// A block of `size` bytes for [`GlobalAlloc`], zeroed if `zero`: a kept mapping of the
+/// right length if there is one, else a fresh one.
+#[allow(unsafe_code)]
+fn block(size: usize, align: usize, zero: bool) -> *mut u8 {
+    let off = colour(align);
+    let Some(len) = off.checked_add(size).map(map_len) else {
+        return std::ptr::null_mut();
+    };
+    if let Some(base) = take_kept(len) {
+        let p = (base + off) as *mut u8;
+        if zero {
+            // SAFETY: [p, p + size) lies inside the kept mapping of `len` bytes at
+            // `base` (off + size <= len), which this allocation now owns alone.
+            unsafe { std::ptr::write_bytes(p, 0, size) };
+        }
+        return p;
+    }
+    map(size, off)
+}
+
 // SAFETY: a small block is the system allocator's, with its layout. A large one lies
 // `off` bytes (less than a huge page, and a multiple of its alignment) into a private
-// mapping of `map_len(off + size)` bytes that starts on a huge page, is zero when fresh,
-// and is unmapped exactly once by `dealloc` or by a `realloc` that moves it; `mapped`
-// decides from the size alone which kind a block is.
+// mapping of `map_len(off + size)` bytes that starts on a huge page, is zero when fresh
+// (and cleared when reused from the kept ones, if asked), and is kept or unmapped
+// exactly once by `dealloc` or by a `realloc` that moves it; a kept mapping belongs to
+// no block until `block` takes it out of the cache. `mapped` decides from the size alone
+// which kind a block is.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for HugePages {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if mapped(layout.size(), layout.align()) {
-            return map(layout.size(), colour(layout.align()));
+            return block(layout.size(), layout.align(), false);
         }
         // SAFETY: forwarded with the caller's guarantees (non-zero size).
         unsafe { System.alloc(layout) }
@@ -195,7 +265,7 @@ unsafe impl GlobalAlloc for HugePages {
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         if mapped(layout.size(), layout.align()) {
-            return map(layout.size(), colour(layout.align()));
+            return block(layout.size(), layout.align(), true);
         }
         // SAFETY: as for `alloc`.
         unsafe { System.alloc_zeroed(layout) }
@@ -203,7 +273,10 @@ unsafe impl GlobalAlloc for HugePages {
 
     unsafe fn dealloc(&self, p: *mut u8, layout: Layout) {
         if mapped(layout.size(), layout.align()) {
-            unmap(p, layout.size());
+            let off = offset(p);
+            if !keep(p as usize - off, map_len(off + layout.size())) {
+                unmap(p, layout.size());
+            }
             return;
         }
         // SAFETY: `p` came from `System` (through this allocator) with `layout`.
@@ -312,6 +385,31 @@ mod tests {
             assert_eq!(offset(p), 0);
             a.dealloc(p, big);
         }
+    }
+
+    /// A freed large block is kept and comes back (to an allocation of the same
+    /// length) cleared where zeroes are asked for.
+    #[test]
+    #[allow(unsafe_code)]
+    fn kept_blocks_come_back_zeroed_where_asked() {
+        if !cfg!(target_os = "linux") {
+            return;
+        }
+        let a = HugePages;
+        let layout = Layout::from_size_align(3 * MAP_BYTES + 100, 8).unwrap();
+        for _ in 0..KEEP_SLOTS + 2 {
+            // SAFETY: non-zero sizes; every block is freed with its own layout.
+            unsafe {
+                let p = a.alloc(layout);
+                assert!(!p.is_null());
+                std::ptr::write_bytes(p, 0xa5, layout.size());
+                a.dealloc(p, layout);
+                let z = a.alloc_zeroed(layout);
+                assert!(std::slice::from_raw_parts(z, layout.size()).iter().all(|&b| b == 0));
+                a.dealloc(z, layout);
+            }
+        }
+        assert!(kept().bytes <= KEEP_BYTES);
     }
 
     #[test]
