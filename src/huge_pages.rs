@@ -19,9 +19,10 @@
 //! So on Linux a block of at least [`MAP_BYTES`] is mapped here, on its own, in whole
 //! huge pages advised before anyone writes to it. The block starts a few KiB into its
 //! first page, staggered from block to block so that frames read side by side do not
-//! share cache sets ([`COLOUR_BYTES`]). A fresh anonymous mapping is zero, so a zeroed block costs nothing
-//! more. Smaller blocks, larger alignments, and every other operating system go to the
-//! system allocator unchanged.
+//! share cache sets. A fresh anonymous mapping is zero, so a zeroed block costs nothing
+//! more; a freed mapping is kept for the next block of its length ([`KEEP_BYTES`]).
+//! Smaller blocks, larger alignments, and every other operating system go to the system
+//! allocator unchanged.
 //!
 //! The binary and the benchmarks install it (`#[global_allocator]`); a program that
 //! links the library picks its own allocator.
@@ -41,7 +42,7 @@ pub const MAP_BYTES: usize = 1 << 20;
 pub const HUGE_PAGE: usize = 2 << 20;
 
 /// Whether a block of `size` bytes aligned to `align` is mapped here (decided by the
-/// size alone, so that `dealloc` and `realloc` find the same answer as `alloc` did).
+/// layout alone, so that `dealloc` and `realloc` find the same answer as `alloc` did).
 fn mapped(size: usize, align: usize) -> bool {
     cfg!(target_os = "linux") && size >= MAP_BYTES && align <= HUGE_PAGE
 }
