@@ -104,14 +104,11 @@ fn offset(p: *mut u8) -> usize {
 }
 
 /// A fresh zeroed block of `size` bytes, `off` bytes into a mapping of
-/// `map_len(off + size)` bytes that starts on a huge page, advised; null when the
+/// `len = map_len(off + size)` bytes that starts on a huge page, advised; null when the
 /// kernel refuses.
 #[cfg(target_os = "linux")]
 #[allow(unsafe_code)]
-fn map(size: usize, off: usize) -> *mut u8 {
-    let Some(len) = off.checked_add(size).map(map_len) else {
-        return std::ptr::null_mut();
-    };
+fn map(size: usize, off: usize, len: usize) -> *mut u8 {
     // Map one huge page more than needed, then give back the head and tail around the
     // aligned range.
     let Some(over) = len.checked_add(HUGE_PAGE) else {
@@ -161,7 +158,7 @@ fn map(size: usize, off: usize) -> *mut u8 {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn map(_size: usize, _off: usize) -> *mut u8 {
+fn map(_size: usize, _off: usize, _len: usize) -> *mut u8 {
     std::ptr::null_mut()
 }
 
@@ -244,7 +241,7 @@ fn block(size: usize, align: usize, zero: bool) -> *mut u8 {
         }
         return p;
     }
-    map(size, off)
+    map(size, off, len)
 }
 
 // SAFETY: a small block is the system allocator's, with its layout. A large one lies
@@ -252,8 +249,8 @@ fn block(size: usize, align: usize, zero: bool) -> *mut u8 {
 // mapping of `map_len(off + size)` bytes that starts on a huge page, is zero when fresh
 // (and cleared when reused from the kept ones, if asked), and is kept or unmapped
 // exactly once by `dealloc` or by a `realloc` that moves it; a kept mapping belongs to
-// no block until `block` takes it out of the cache. `mapped` decides from the size alone
-// which kind a block is.
+// no block until `block` takes it out of the cache. `mapped` decides from the layout
+// alone which kind a block is.
 #[allow(unsafe_code)]
 unsafe impl GlobalAlloc for HugePages {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
@@ -398,6 +395,7 @@ mod tests {
         }
         let a = HugePages;
         let layout = Layout::from_size_align(3 * MAP_BYTES + 100, 8).unwrap();
+        let mut reused = 0;
         for _ in 0..KEEP_SLOTS + 2 {
             // SAFETY: non-zero sizes; every block is freed with its own layout.
             unsafe {
@@ -405,11 +403,18 @@ mod tests {
                 assert!(!p.is_null());
                 std::ptr::write_bytes(p, 0xa5, layout.size());
                 a.dealloc(p, layout);
+                // A kept mapping comes back as it was left (a fresh one is zero), unless
+                // another test's block of that length took it in between. The byte read
+                // is mapped memory this allocator hands out, written or zero either way.
+                let q = a.alloc(layout);
+                reused += usize::from(*q.add(layout.size() / 2) == 0xa5);
+                a.dealloc(q, layout);
                 let z = a.alloc_zeroed(layout);
                 assert!(std::slice::from_raw_parts(z, layout.size()).iter().all(|&b| b == 0));
                 a.dealloc(z, layout);
             }
         }
+        assert!(reused > 0, "no freed mapping was reused");
         assert!(kept().bytes <= KEEP_BYTES);
     }
 

@@ -33,7 +33,7 @@ pub const TUKEY_SPECULAR: f32 = 2.0;
 pub const SPECULAR_CONE_COS: f32 = std::f32::consts::FRAC_1_SQRT_2;
 /// Samples whose predicted shading n·l is below this are attached-shadow candidates.
 pub const MIN_SHADING: f32 = 0.03;
-/// IRLS iterations at most; most pixels converge in 2–3.
+/// IRLS iterations at most; most pixels converge in 1–2 (see [`CONVERGED`]).
 pub const MAX_ITERS: usize = 8;
 /// Stop when the scaled normal moves less than this (relative to the albedo), about 0.57°.
 /// 1e-3 took 3.09 iterations on the bench scene and 3e-3 took 2.29; 1e-2 takes 1.35, and
