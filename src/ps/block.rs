@@ -581,7 +581,7 @@ fn robust_tile<const FMA: bool>(
         let keep = wanted[blk] & done & lane_bits(&res.good);
         let waits = wanted[blk] & !done;
         if waits != 0 {
-            let start = irls_start::<FMA>(t, blk, fit, floor, mean, cnt);
+            let start = irls_start::<FMA>(t, blk, fit, floor, mean, cnt, f.res2);
             // A start with no normal ends the pixel unsolved.
             let mut queued = [false; L];
             for l in 0..L {

@@ -2,7 +2,8 @@
 //! and the count of w > 0, per lane. Every fit of the robust solver and the IRLS
 //! rounds are one of these, so they are a large part of its time.
 
-use super::lanes::{vs, Splat, F8, ONE, V, ZF};
+use super::lane_fit::D;
+use super::lanes::{vs, Splat, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 
 /// The packed sums: a (xx, xy, xz, yy, yz, zz), b, count.
@@ -75,9 +76,9 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[Products], g: &[V], w: Weights
         #[allow(unsafe_code)]
         return unsafe {
             match w {
-                Weights::Plane(w) => shared_avx2::<PLANE>(outer, g, w, [0.0; 8], [0.0; 8]),
-                Weights::Above(t) => shared_avx2::<ABOVE>(outer, g, g, t, [0.0; 8]),
-                Weights::Band { above, upto } => shared_avx2::<BAND>(outer, g, g, above, upto),
+                Weights::Plane(w) => shared_avx2::<PLANE>(outer, g, w, [0.0; 8], [0.0; 8]).0,
+                Weights::Above(t) => shared_avx2::<ABOVE>(outer, g, g, t, [0.0; 8]).0,
+                Weights::Band { above, upto } => shared_avx2::<BAND>(outer, g, g, above, upto).0,
             }
         };
     }
@@ -107,6 +108,83 @@ pub fn normal_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V],
     } else {
         normal_eq_shared::<FMA>(outer, g, w)
     }
+}
+
+/// The normal equations of the band `above < g ≤ upto` (the IRLS start's darker half)
+/// and, per lane, Σ w·g² over it. With the fit b of these equations the start's residual
+/// scale is Q(b) = Σ w·g² − b·Σ w·g·l ([`band_squares`]), so the start needs no residual
+/// pass of its own. The cancellation leaves Q good to a few millionths of Σ w·g² (the
+/// f32 sums' rounding); the scale is floored at 1% of the albedo, where Q is still
+/// 3e-4 to 1e-3 of Σ w·g², so the scale is good to about 1% at the worst.
+///
+/// The count is the trace of Σ w·l·lᵀ (unit light directions, 0/1 weights), rounded:
+/// a count accumulator as well is an eleventh sum, and with eleven sums and the three
+/// constants the compiler rotates the sums through the registers on every light (twice
+/// the instructions).
+#[inline(always)]
+pub fn band_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V], above: V, upto: V) -> (Sums, V) {
+    let w = Weights::Band { above, upto };
+    if outer.is_empty() {
+        let k = g.len();
+        let (xs, ys, zs) = (&d[0][..k], &d[1][..k], &d[2][..k]);
+        let mut acc = NormalEq::new();
+        let mut g2 = ZF;
+        for j in 0..k {
+            let gv = F8(g[j]);
+            let wj = w.at(j, gv);
+            acc.add::<FMA>(F8(xs[j]), F8(ys[j]), F8(zs[j]), gv, wj);
+            g2 = (wj * gv).mad::<FMA>(gv, g2);
+        }
+        return (acc.out(), g2.0);
+    }
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: as in `normal_eq_shared`.
+        #[allow(unsafe_code)]
+        return unsafe {
+            let ((a, b, _), g2) = shared_avx2::<BAND_SQUARES>(outer, g, g, above, upto);
+            ((a, b, trace_count(&a)), g2)
+        };
+    }
+    let mut a = [ZF; 6];
+    let mut b = [ZF; 3];
+    let mut g2 = ZF;
+    for (j, (c, &g)) in outer.iter().zip(g).enumerate() {
+        let w = w.at(j, F8(g));
+        let wg = w * F8(g);
+        for i in 0..6 {
+            a[i] = F8(c[i].0).mad::<FMA>(w, a[i]);
+        }
+        for i in 0..3 {
+            b[i] = F8(c[6 + i].0).mad::<FMA>(wg, b[i]);
+        }
+        g2 = wg.mad::<FMA>(F8(g), g2);
+    }
+    let a = vs(a);
+    ((a, vs(b), trace_count(&a)), g2.0)
+}
+
+/// The count of 0/1 weights from their Σ w·l·lᵀ with unit directions: its trace, rounded.
+#[inline(always)]
+fn trace_count(a: &[V; 6]) -> V {
+    let mut cnt = Z;
+    for l in 0..L {
+        cnt[l] = (a[0][l] + a[3][l] + a[5][l]).round();
+    }
+    cnt
+}
+
+/// Q(b) = Σ w·(g − b·l)² at the fit b of the weighted normal equations (A·b = c, with
+/// `c` = Σ w·g·l), from `g2` = Σ w·g²: Q(b) = Σ w·g² − 2·b·c + bᵀA·b, and bᵀA·b = b·c
+/// there. Never below 0 (see [`band_eq_any`]).
+#[inline(always)]
+pub fn band_squares(c: &[V; 3], g2: V, b: &[D; 3]) -> V {
+    let mut q = Z;
+    for l in 0..L {
+        let bc = b[0][l] * f64::from(c[0][l]) + b[1][l] * f64::from(c[1][l]) + b[2][l] * f64::from(c[2][l]);
+        q[l] = (f64::from(g2[l]) - bc).max(0.0) as f32;
+    }
+    q
 }
 
 /// Lane-wise accumulators of the weighted normal equations.
@@ -151,14 +229,17 @@ impl NormalEq {
 const PLANE: u8 = 0;
 const ABOVE: u8 = 1;
 const BAND: u8 = 2;
+/// [`BAND`] with Σ w·g² in place of the count (see [`band_eq_any`]).
+const BAND_SQUARES: u8 = 3;
 
 /// [`normal_eq_shared`] with explicit AVX2 vectors: the ten sums are named registers (on
 /// the lane type the compiler splits some into 128-bit halves and keeps them on the
-/// stack). `MODE`: [`PLANE`], [`ABOVE`] or [`BAND`].
+/// stack). `MODE`: [`PLANE`], [`ABOVE`] or [`BAND`]; in [`BAND`] mode also Σ w·g² (see
+/// [`band_eq_any`]), zero in the others.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upto: V) -> Sums {
+fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upto: V) -> (Sums, V) {
     use super::lanes::{from_lanes, lanes_of, to_lanes};
     use std::arch::x86_64::*;
     let z = _mm256_setzero_ps();
@@ -166,13 +247,15 @@ fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upt
     let thr = from_lanes(thr);
     let upto = from_lanes(upto);
     let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (z, z, z, z, z, z);
-    let (mut bx, mut by, mut bz, mut cnt) = (z, z, z, z);
+    let (mut bx, mut by, mut bz) = (z, z, z);
+    // The count, or Σ w·g² in [`BAND_SQUARES`] mode.
+    let (mut cnt, mut g2) = (z, z);
     for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
         let w = match MODE {
             ABOVE => _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
             // The darker-half start's weights (as `block::start_weight`): above the
             // floor and not above the mean.
-            BAND => _mm256_andnot_ps(
+            BAND | BAND_SQUARES => _mm256_andnot_ps(
                 _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), upto),
                 _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
             ),
@@ -194,15 +277,101 @@ fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upt
         by = _mm256_fmadd_ps(k!(7), wg, by);
         bz = _mm256_fmadd_ps(k!(8), wg, bz);
         // Threshold weights are already 0 or 1: they are their own count.
-        cnt = if MODE != PLANE {
-            _mm256_add_ps(cnt, w)
+        if MODE == BAND_SQUARES {
+            g2 = _mm256_fmadd_ps(wg, from_lanes(g), g2);
+        } else if MODE != PLANE {
+            cnt = _mm256_add_ps(cnt, w);
         } else {
-            _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one))
-        };
+            cnt = _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one));
+        }
     }
     (
-        lanes_of([xx, xy, xz, yy, yz, zz]),
-        lanes_of([bx, by, bz]),
-        to_lanes(cnt),
+        (
+            lanes_of([xx, xy, xz, yy, yz, zz]),
+            lanes_of([bx, by, bz]),
+            to_lanes(cnt),
+        ),
+        to_lanes(g2),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ps::pixel::SCALE_FLOOR;
+    use proptest::prelude::*;
+
+    /// Per lane, the band's count and Q(b) at its fit, summed sample by sample in f64.
+    fn direct(dirs: &[[f32; 3]], g: &[V], above: V, upto: V, b: &[D; 3]) -> (V, [f64; L]) {
+        let mut cnt = Z;
+        let mut q = [0.0; L];
+        for (d, gv) in dirs.iter().zip(g) {
+            for l in 0..L {
+                if gv[l] > above[l] && gv[l] <= upto[l] {
+                    cnt[l] += 1.0;
+                    let r = f64::from(gv[l]) - (0..3).map(|a| b[a][l] * f64::from(d[a])).sum::<f64>();
+                    q[l] += r * r;
+                }
+            }
+        }
+        (cnt, q)
+    }
+
+    proptest! {
+        /// The band's count (a rounded trace) matches a count taken sample by sample, and
+        /// the scale from its squares at the fit (Σ w·g² − b·c) matches the one from a sum
+        /// of squares taken sample by sample to 1%, in the portable build and in the AVX2
+        /// one.
+        #[test]
+        fn the_band_count_and_squares_follow_from_its_sums(
+            lights in proptest::collection::vec((-1.0f32..1.0, -1.0f32..1.0, 0.1f32..1.0), 3..100),
+            grey in proptest::collection::vec(proptest::collection::vec(0.0f32..1.0, L), 100),
+            above in 0.0f32..0.3,
+            width in 0.2f32..1.0,
+        ) {
+            let dirs: Vec<[f32; 3]> = lights
+                .iter()
+                .map(|&(x, y, z)| {
+                    let n = (x * x + y * y + z * z).sqrt();
+                    [x / n, y / n, z / n]
+                })
+                .collect();
+            let outer: Vec<Products> = dirs
+                .iter()
+                .map(|&[x, y, z]| [x * x, x * y, x * z, y * y, y * z, z * z, x, y, z].map(Splat::new))
+                .collect();
+            let g: Vec<V> = grey[..dirs.len()].iter().map(|v| std::array::from_fn(|l| v[l])).collect();
+            let (above, upto) = ([above; L], [above + width; L]);
+            let mut builds = vec![false];
+            if crate::ps::block::avx2_available() {
+                builds.push(true);
+            }
+            for fma in builds {
+                let ((a, c, cnt), g2) = if fma {
+                    band_eq_any::<true>(&outer, [&[], &[], &[]], &g, above, upto)
+                } else {
+                    band_eq_any::<false>(&outer, [&[], &[], &[]], &g, above, upto)
+                };
+                let fit = crate::ps::lane_fit::solve(&a, &c);
+                let q = band_squares(&c, g2, &fit.b);
+                let (want_cnt, want_q) = direct(&dirs, &g, above, upto, &fit.b);
+                for l in 0..L {
+                    prop_assert_eq!(cnt[l], want_cnt[l], "lane {} count (fma {})", l, fma);
+                    if fit.ok[l] && cnt[l] > 0.0 {
+                        // What the start takes from Q: the scale, floored at 1% of the
+                        // albedo (`block::irls::tukey_scale`). Q itself is off by the f32
+                        // sums' rounding times the fit's size, which for an ill-posed band
+                        // (near-parallel lights) is far above its few millionths of Σ w·g²,
+                        // but the floor grows with the fit.
+                        let rho = (0..3).map(|a| fit.b[a][l] * fit.b[a][l]).sum::<f64>().sqrt();
+                        let n = f64::from(cnt[l]);
+                        let floor = f64::from(SCALE_FLOOR) * rho;
+                        let got = (f64::from(q[l]) / n).sqrt().max(floor);
+                        let want = (want_q[l] / n).sqrt().max(floor);
+                        prop_assert!((got - want).abs() <= 0.01 * want + 1e-9, "lane {l}: scale {got} vs {want} (Q {} vs {})", q[l], want_q[l]);
+                    }
+                }
+            }
+        }
+    }
 }

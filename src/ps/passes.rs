@@ -1,6 +1,7 @@
 //! The robust solver's passes over the lights that are not normal equations: phase 1's
 //! fused pass over the base samples (the clean test's residual statistics and the finish
-//! sums), the IRLS start's residual scale, and the IRLS weight pass (B). Each is written
+//! sums), the squares over the base samples (the scale of an IRLS lane with few lights),
+//! and the IRLS weight pass (B). Each is written
 //! twice: on the lane type (the portable build) and in explicit AVX2 vectors (the AVX2
 //! builds).
 //!
@@ -127,79 +128,56 @@ pub fn base_pass_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts
     }
 }
 
-/// The residual-scale pass's per-lane constants ([`start_scale_pass`]).
-#[derive(Debug, Clone, Copy)]
-pub struct ScaleConsts {
-    /// The current scaled normal.
-    pub b: [V; 3],
-    /// Its unit normal.
-    pub n: [V; 3],
-    /// The shadow floor of phase 1 (the base samples are above it).
-    pub floor0: V,
-    /// 1 where the lane's scale is over its current inliers, 0 over its base samples.
-    pub redundant: V,
-}
-
-/// The residual scale's sums of the IRLS start (`block::irls`): Σ sel·r² and the count
-/// of the start weights (the base samples, above `floor0`, and of those the ones not
-/// above `upto`), formed from the grey; `sel` is the start weights for a redundant lane
-/// and every base sample for the others (with `upto` = +∞, every base sample for all:
-/// the scale of a lane with few lights in later rounds).
+/// The squares Σ r² of the scaled normal `b` over the base samples (grey above
+/// `floor`): the residual scale of an IRLS lane with too few lights to spare (see
+/// `block::irls::Reweight`), which is taken over every base sample, not its weights.
 #[inline(always)]
-pub fn start_scale_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], c: &ScaleConsts, upto: V) -> (V, V) {
+pub fn base_squares_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], b: [V; 3], floor: V) -> V {
     #[cfg(target_arch = "x86_64")]
     if FMA {
         // SAFETY: as in `base_pass`.
         #[allow(unsafe_code)]
-        return unsafe { start_scale_pass_avx2(dir, grey, c, upto) };
+        return unsafe { base_squares_pass_avx2(dir, grey, b, floor) };
     }
     let k = grey.len();
     let dir = [&dir[0][..k], &dir[1][..k], &dir[2][..k]];
-    let bbf = f8s(c.b);
-    let (floor0, red, up) = (F8(c.floor0), F8(c.redundant), F8(upto));
-    let (mut s2, mut inl) = (ZF, ZF);
+    let (bbf, floor) = (f8s(b), F8(floor));
+    let mut s2 = ZF;
     for j in 0..k {
         let (x, y, z) = (F8(dir[0][j]), F8(dir[1][j]), F8(dir[2][j]));
         let gv = F8(grey[j]);
         let r = gv - dot3::<FMA>(bbf, x, y, z);
-        let base = gv.gt_select(floor0, ONE, ZF);
-        let wj = gv.gt_select(up, ZF, base);
-        let sel = red.gt_select(ZF, wj, base);
-        s2 = (sel * r).mad::<FMA>(r, s2);
-        inl = inl + wj;
+        let base = gv.gt_select(floor, ONE, ZF);
+        s2 = (base * r).mad::<FMA>(r, s2);
     }
-    (s2.0, inl.0)
+    s2.0
 }
 
-/// [`start_scale_pass`] in explicit AVX2 vectors.
+/// [`base_squares_pass`] in explicit AVX2 vectors.
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
-pub fn start_scale_pass_avx2(dir: [&[V]; 3], grey: &[V], c: &ScaleConsts, upto: V) -> (V, V) {
+pub fn base_squares_pass_avx2(dir: [&[V]; 3], grey: &[V], b: [V; 3], floor: V) -> V {
     use super::lanes::{from_lanes, to_lanes};
     use std::arch::x86_64::*;
     let k = grey.len();
     let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
     let z = _mm256_setzero_ps();
     let one = _mm256_set1_ps(1.0);
-    let red = _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(c.redundant), z);
-    let (b0, b1, b2) = (from_lanes(c.b[0]), from_lanes(c.b[1]), from_lanes(c.b[2]));
-    let (floor0, upto) = (from_lanes(c.floor0), from_lanes(upto));
-    let (mut s2, mut inl) = (z, z);
+    let (b0, b1, b2) = (from_lanes(b[0]), from_lanes(b[1]), from_lanes(b[2]));
+    let floor = from_lanes(floor);
+    let mut s2 = z;
     for j in 0..k {
         let (x, y, zz) = (from_lanes(xs[j]), from_lanes(ys[j]), from_lanes(zs[j]));
         let g = from_lanes(grey[j]);
         let r = _mm256_sub_ps(g, _mm256_fmadd_ps(b2, zz, _mm256_fmadd_ps(b1, y, _mm256_mul_ps(b0, x))));
-        let base = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, floor0), one);
-        let wj = _mm256_andnot_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, upto), base);
-        let sel = _mm256_blendv_ps(base, wj, red);
-        s2 = _mm256_fmadd_ps(_mm256_mul_ps(sel, r), r, s2);
-        inl = _mm256_add_ps(inl, wj);
+        let base = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, floor), one);
+        s2 = _mm256_fmadd_ps(_mm256_mul_ps(base, r), r, s2);
     }
-    (to_lanes(s2), to_lanes(inl))
+    to_lanes(s2)
 }
 
 /// Pass B's per-lane constants for one round.

@@ -18,8 +18,8 @@
 
 use super::super::lane_fit::{self, Fit, Unit, D, DZ};
 use super::super::lanes::{F8, L, ONE, V, Z, ZF};
-use super::super::normal_eq::{normal_eq_any, Weights};
-use super::super::passes::{start_scale_pass, weight_pass, ScaleConsts, WeightConsts};
+use super::super::normal_eq::{band_eq_any, band_squares, normal_eq_any, Weights};
+use super::super::passes::{base_squares_pass, weight_pass, WeightConsts};
 use super::super::pixel::{
     CONVERGED, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C,
     TUKEY_SPECULAR,
@@ -43,44 +43,45 @@ pub(super) struct Start {
 }
 
 /// The [`Start`] of block `blk`'s lanes from their base fit, shadow floor, mean base
-/// grey and base count.
+/// grey, base count and the base fit's squares Σ r² over the base samples (phase 1's
+/// fused pass). The scale needs no pass: over the darker half it follows from the band's
+/// sums ([`band_squares`]), and over every base sample it is phase 1's.
 #[inline(always)]
-pub(super) fn irls_start<const FMA: bool>(t: &LaneTile, blk: usize, base: &Fit, floor: V, mean: V, nbase: V) -> Start {
+pub(super) fn irls_start<const FMA: bool>(
+    t: &LaneTile,
+    blk: usize,
+    base: &Fit,
+    floor: V,
+    mean: V,
+    nbase: V,
+    base_squares: V,
+) -> Start {
     let k = t.k;
     let r = t.range(blk);
     let (redundant, red) = redundant_lanes(nbase);
     let mut fit = *base;
     let mut dark = [false; L];
+    let mut s2 = base_squares;
+    let mut s0 = nbase;
     if redundant.iter().any(|&v| v) {
         let d = dirs_of(&t.dir, t.near, k, blk);
-        let band = Weights::Band {
-            above: floor,
-            upto: mean,
-        };
-        let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[r.clone()], band);
+        let ((a, bv, cnt), g2) = band_eq_any::<FMA>(&t.outer, d, &t.grey[r], floor, mean);
         let sol = lane_fit::solve(&a, &bv);
         for l in 0..L {
             dark[l] = redundant[l] & (cnt[l] >= 3.0) & sol.ok[l];
         }
         lane_fit::take_lanes(&mut fit.b, &sol.b, &dark);
+        let band = band_squares(&bv, g2, &sol.b);
+        for l in 0..L {
+            s2[l] = if dark[l] { band[l] } else { s2[l] };
+            s0[l] = if dark[l] { cnt[l] } else { s0[l] };
+        }
     }
     for l in 0..L {
         fit.ok[l] = true;
     }
     let unit = fit.unit();
-    // The residual pass's scale over the start's weights.
-    let g = &t.grey[r][..k];
-    let d = t.dirs(blk);
-    let d = [&d[0][..k], &d[1][..k], &d[2][..k]];
-    let consts = ScaleConsts {
-        b: fit.to_f32(),
-        n: unit.n,
-        floor0: floor,
-        redundant: red,
-    };
     let upto = start_upto(&dark, mean);
-    let (s2, inliers) = start_scale_pass::<FMA>(d, g, &consts, upto);
-    let s0 = F8(red).gt_select(ZF, F8(inliers), F8(nbase)).0;
     let mut sigma = Z;
     for l in 0..L {
         sigma[l] = tukey_scale(s2[l], s0[l], unit.rho[l]);
@@ -315,13 +316,7 @@ fn round<const FMA: bool>(t: &LaneTile, rw: &mut Reweight, planes: &mut IrlsPlan
     if !rw.first {
         if (0..L).any(|l| rw.iterating[l] & !rw.redundant[l]) {
             // The scale over every base sample.
-            let consts = ScaleConsts {
-                b: fit.to_f32(),
-                n: u.n,
-                floor0: rw.floor,
-                redundant: Z,
-            };
-            let (s2, _) = start_scale_pass::<FMA>(d, g, &consts, [f32::INFINITY; L]);
+            let s2 = base_squares_pass::<FMA>(d, g, fit.to_f32(), rw.floor);
             for l in 0..L {
                 rw.s2[l] = if rw.redundant[l] { rw.s2[l] } else { s2[l] };
                 rw.s0[l] = if rw.redundant[l] { rw.s0[l] } else { rw.nbase[l] };
