@@ -29,7 +29,7 @@ use super::lane_fit::{self, Fit, Unit, DZ};
 use super::lanes::{dot3, f8s, lane_bits, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
-use super::normal_eq::{normal_eq_any, outer_products, NormalEq, Products, Weights};
+use super::normal_eq::{above_eq_any, normal_eq_any, outer_products, NormalEq, Products, Weights};
 use super::passes::{base_pass, BaseConsts};
 use super::pixel::{CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, SCALE_FLOOR};
 use super::row_out::RowOut;
@@ -505,6 +505,8 @@ fn robust_tile<const FMA: bool>(
         ok: [false; L],
     }; BLOCKS];
     let mut counts = [Z; BLOCKS];
+    // Σ g over the base samples, from pass 2 (`None` where it took the projection).
+    let mut gsums = [None; BLOCKS];
     for blk in 0..nb {
         if !live[blk].iter().any(|&v| v) {
             continue;
@@ -517,8 +519,8 @@ fn robust_tile<const FMA: bool>(
             (Fit::from_f32(&t.proj[blk]), [k as f32; L])
         } else {
             let d = dirs_of(&t.dir, t.near, k, blk);
-            let above = Weights::Above(floor[blk]);
-            let (a, bv, cnt) = normal_eq_any::<FMA>(&t.outer, d, &t.grey[t.range(blk)], above);
+            let ((a, bv, cnt), gsum) = above_eq_any::<FMA>(&t.outer, d, &t.grey[t.range(blk)], floor[blk]);
+            gsums[blk] = Some(gsum);
             (lane_fit::solve(&a, &bv), cnt)
         };
         for l in 0..L {
@@ -563,16 +565,13 @@ fn robust_tile<const FMA: bool>(
             inliers: cnt,
         };
         let worst = sums.worst;
-        let gsum = sums.gsum;
         let mut clean = [false; L];
-        let mut mean = Z;
         for l in 0..L {
             let rhof = u.rho[l] as f32;
             let wsum = f64::from(f.wsum[l]).max(1e-12);
             let rms = (f64::from(f.res2[l]) / wsum).sqrt() as f32;
             let sigma = rms.max(SCALE_FLOOR * rhof);
             clean[l] = (rms <= CLEAN_RMS * rhof) & (worst[l] <= CLEAN_MAX_SIGMA * sigma);
-            mean[l] = (f64::from(gsum[l]) / wsum) as f32;
         }
         let res = results(&f, &u);
         // The finished lanes in one store per block; the others wait for an IRLS lane,
@@ -581,6 +580,12 @@ fn robust_tile<const FMA: bool>(
         let keep = wanted[blk] & done & lane_bits(&res.good);
         let waits = wanted[blk] & !done;
         if waits != 0 {
+            // Where pass 2 took the projection every sample is a base sample.
+            let gsum = gsums[blk].unwrap_or_else(|| grey_sum(g));
+            let mut mean = Z;
+            for l in 0..L {
+                mean[l] = (f64::from(gsum[l]) / f64::from(cnt[l]).max(1e-12)) as f32;
+            }
             let start = irls_start::<FMA>(t, blk, fit, floor, mean, cnt, f.res2);
             // A start with no normal ends the pixel unsolved.
             let mut queued = [false; L];
@@ -593,6 +598,16 @@ fn robust_tile<const FMA: bool>(
         out.put_block::<FMA>(slot0 + blk * L, keep, lanes, &u.n, &res.albedo, &res.conf, &res.inliers);
     }
     irls::reweight_tile::<FMA>(t, &mut reweight[..waiting], planes, slot0, out);
+}
+
+/// Σ g over a block's samples, per lane.
+#[inline(always)]
+fn grey_sum(g: &[V]) -> V {
+    let mut sum = ZF;
+    for gv in g {
+        sum = sum + F8(*gv);
+    }
+    sum.0
 }
 
 /// What to run on a tile.

@@ -77,8 +77,8 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[Products], g: &[V], w: Weights
         return unsafe {
             match w {
                 Weights::Plane(w) => shared_avx2::<PLANE>(outer, g, w, [0.0; 8], [0.0; 8]).0,
-                Weights::Above(t) => shared_avx2::<ABOVE>(outer, g, g, t, [0.0; 8]).0,
-                Weights::Band { above, upto } => shared_avx2::<BAND>(outer, g, g, above, upto).0,
+                Weights::Above(t) => with_trace_count(shared_avx2::<ABOVE>(outer, g, g, t, [0.0; 8]).0),
+                Weights::Band { above, upto } => with_trace_count(shared_avx2::<BAND>(outer, g, g, above, upto).0),
             }
         };
     }
@@ -110,45 +110,67 @@ pub fn normal_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V],
     }
 }
 
+/// The normal equations of the base samples (grey above `above`, per lane) and, per
+/// lane, Σ w·g over them: the mean base grey that the IRLS start's darker half is cut
+/// at, without a pass of its own.
+#[inline(always)]
+pub fn above_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V], above: V) -> (Sums, V) {
+    threshold_eq::<FMA, ABOVE>(outer, d, g, above, [f32::INFINITY; L])
+}
+
 /// The normal equations of the band `above < g ≤ upto` (the IRLS start's darker half)
 /// and, per lane, Σ w·g² over it. With the fit b of these equations the start's residual
 /// scale is Q(b) = Σ w·g² − b·Σ w·g·l ([`band_squares`]), so the start needs no residual
 /// pass of its own. The cancellation leaves Q good to a few millionths of Σ w·g² (the
 /// f32 sums' rounding); the scale is floored at 1% of the albedo, where Q is still
 /// 3e-4 to 1e-3 of Σ w·g², so the scale is good to about 1% at the worst.
-///
-/// The count is the trace of Σ w·l·lᵀ (unit light directions, 0/1 weights), rounded:
-/// a count accumulator as well is an eleventh sum, and with eleven sums and the three
-/// constants the compiler rotates the sums through the registers on every light (twice
-/// the instructions).
 #[inline(always)]
 pub fn band_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V], above: V, upto: V) -> (Sums, V) {
+    threshold_eq::<FMA, BAND>(outer, d, g, above, upto)
+}
+
+/// The normal equations of 0/1 weights (`MODE`: [`ABOVE`] or [`BAND`]) and their extra
+/// sum: Σ w·g for [`ABOVE`], Σ w·g² for [`BAND`].
+///
+/// With shared lights the count is the trace of Σ w·l·lᵀ (unit directions, 0/1 weights),
+/// rounded: a count accumulator as well is an eleventh sum, and with eleven sums and the
+/// three constants the compiler rotates the sums through the registers on every light
+/// (twice the instructions).
+#[inline(always)]
+fn threshold_eq<const FMA: bool, const MODE: u8>(
+    outer: &[Products],
+    d: [&[V]; 3],
+    g: &[V],
+    above: V,
+    upto: V,
+) -> (Sums, V) {
     let w = Weights::Band { above, upto };
+    let extra = |wg: F8, gv: F8, acc: F8| if MODE == BAND { wg.mad::<FMA>(gv, acc) } else { acc + wg };
     if outer.is_empty() {
         let k = g.len();
         let (xs, ys, zs) = (&d[0][..k], &d[1][..k], &d[2][..k]);
         let mut acc = NormalEq::new();
-        let mut g2 = ZF;
+        let mut e = ZF;
         for j in 0..k {
             let gv = F8(g[j]);
             let wj = w.at(j, gv);
             acc.add::<FMA>(F8(xs[j]), F8(ys[j]), F8(zs[j]), gv, wj);
-            g2 = (wj * gv).mad::<FMA>(gv, g2);
+            e = extra(wj * gv, gv, e);
         }
-        return (acc.out(), g2.0);
+        return (acc.out(), e.0);
     }
     #[cfg(target_arch = "x86_64")]
     if FMA {
         // SAFETY: as in `normal_eq_shared`.
         #[allow(unsafe_code)]
         return unsafe {
-            let ((a, b, _), g2) = shared_avx2::<BAND_SQUARES>(outer, g, g, above, upto);
-            ((a, b, trace_count(&a)), g2)
+            let (sums, e) = shared_avx2::<MODE>(outer, g, g, above, upto);
+            (with_trace_count(sums), e)
         };
     }
     let mut a = [ZF; 6];
     let mut b = [ZF; 3];
-    let mut g2 = ZF;
+    let mut e = ZF;
     for (j, (c, &g)) in outer.iter().zip(g).enumerate() {
         let w = w.at(j, F8(g));
         let wg = w * F8(g);
@@ -158,10 +180,17 @@ pub fn band_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V], a
         for i in 0..3 {
             b[i] = F8(c[6 + i].0).mad::<FMA>(wg, b[i]);
         }
-        g2 = wg.mad::<FMA>(F8(g), g2);
+        e = extra(wg, F8(g), e);
     }
-    let a = vs(a);
-    ((a, vs(b), trace_count(&a)), g2.0)
+    (with_trace_count((vs(a), vs(b), Z)), e.0)
+}
+
+/// `sums` with the count of their 0/1 weights from Σ w·l·lᵀ with unit directions: its
+/// trace, rounded.
+#[inline(always)]
+fn with_trace_count(sums: Sums) -> Sums {
+    let (a, b, _) = sums;
+    (a, b, trace_count(&a))
 }
 
 /// The count of 0/1 weights from their Σ w·l·lᵀ with unit directions: its trace, rounded.
@@ -224,18 +253,18 @@ impl NormalEq {
     }
 }
 
-/// How [`shared_avx2`] weighs a sample: by `w`, or 1 where `g > thr` (and `w` is not
-/// read), or 1 where `thr < g ≤ upto`.
+/// How [`shared_avx2`] weighs a sample: by `w` (and counts the weights above 0), or 1
+/// where `g > thr` (and `w` is not read; sums Σ w·g in place of the count), or 1 where
+/// `thr < g ≤ upto` (sums Σ w·g² in place of the count). See [`threshold_eq`] for why the
+/// threshold modes count nothing.
 const PLANE: u8 = 0;
 const ABOVE: u8 = 1;
 const BAND: u8 = 2;
-/// [`BAND`] with Σ w·g² in place of the count (see [`band_eq_any`]).
-const BAND_SQUARES: u8 = 3;
 
 /// [`normal_eq_shared`] with explicit AVX2 vectors: the ten sums are named registers (on
 /// the lane type the compiler splits some into 128-bit halves and keeps them on the
-/// stack). `MODE`: [`PLANE`], [`ABOVE`] or [`BAND`]; in [`BAND`] mode also Σ w·g² (see
-/// [`band_eq_any`]), zero in the others.
+/// stack). `MODE`: [`PLANE`], [`ABOVE`] or [`BAND`], with the threshold modes' extra sum
+/// (zero for [`PLANE`]) and their count left at zero.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
@@ -248,14 +277,14 @@ fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upt
     let upto = from_lanes(upto);
     let (mut xx, mut xy, mut xz, mut yy, mut yz, mut zz) = (z, z, z, z, z, z);
     let (mut bx, mut by, mut bz) = (z, z, z);
-    // The count, or Σ w·g² in [`BAND_SQUARES`] mode.
-    let (mut cnt, mut g2) = (z, z);
+    // The count ([`PLANE`]), or the threshold modes' extra sum.
+    let (mut cnt, mut extra) = (z, z);
     for ((c, &g), &w) in outer.iter().zip(g).zip(w) {
         let w = match MODE {
             ABOVE => _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
             // The darker-half start's weights (as `block::start_weight`): above the
             // floor and not above the mean.
-            BAND | BAND_SQUARES => _mm256_andnot_ps(
+            BAND => _mm256_andnot_ps(
                 _mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), upto),
                 _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(from_lanes(g), thr), one),
             ),
@@ -276,13 +305,10 @@ fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upt
         bx = _mm256_fmadd_ps(k!(6), wg, bx);
         by = _mm256_fmadd_ps(k!(7), wg, by);
         bz = _mm256_fmadd_ps(k!(8), wg, bz);
-        // Threshold weights are already 0 or 1: they are their own count.
-        if MODE == BAND_SQUARES {
-            g2 = _mm256_fmadd_ps(wg, from_lanes(g), g2);
-        } else if MODE != PLANE {
-            cnt = _mm256_add_ps(cnt, w);
-        } else {
-            cnt = _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one));
+        match MODE {
+            ABOVE => extra = _mm256_add_ps(extra, wg),
+            BAND => extra = _mm256_fmadd_ps(wg, from_lanes(g), extra),
+            _ => cnt = _mm256_add_ps(cnt, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(w, z), one)),
         }
     }
     (
@@ -291,7 +317,7 @@ fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upt
             lanes_of([bx, by, bz]),
             to_lanes(cnt),
         ),
-        to_lanes(g2),
+        to_lanes(extra),
     )
 }
 

@@ -30,14 +30,14 @@ pub struct BaseConsts {
 }
 
 /// Phase 1's fused pass: per lane, over the base samples (weight 0 or 1), Σ s·x_c,
-/// Σ s², Σ r², the largest |r| and Σ g (s = max(n·l, 0), r = g − ρ·n·l).
+/// Σ s², Σ r² and the largest |r| (s = max(n·l, 0), r = g − ρ·n·l). (Σ g, the IRLS
+/// start's mean, comes from the base fit's normal equations.)
 #[derive(Debug, Clone, Copy)]
 pub struct BaseSums {
     pub num: [V; 3],
     pub den: V,
     pub res2: V,
     pub worst: V,
-    pub gsum: V,
 }
 
 /// Phase 1's fused pass over `k` lights (`dir`, `grey` and `rgb` hold `k` vectors each).
@@ -55,7 +55,7 @@ pub fn base_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c:
     let rgb = [&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]];
     let (nv, rv, fl) = (f8s(c.n), F8(c.rho), F8(c.floor));
     let mut num = [ZF; 3];
-    let (mut den, mut res2, mut worst, mut gs) = (ZF, ZF, ZF, ZF);
+    let (mut den, mut res2, mut worst) = (ZF, ZF, ZF);
     for j in 0..k {
         let gv = F8(grey[j]);
         let wj = gv.gt_select(fl, ONE, ZF);
@@ -69,14 +69,12 @@ pub fn base_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c:
         den = ws.mad::<FMA>(s, den);
         res2 = (wj * rr).mad::<FMA>(rr, res2);
         worst = worst.max(rr.abs() * wj);
-        gs = wj.mad::<FMA>(gv, gs);
     }
     BaseSums {
         num: vs(num),
         den: den.0,
         res2: res2.0,
         worst: worst.0,
-        gsum: gs.0,
     }
 }
 
@@ -94,37 +92,36 @@ pub fn base_pass_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts
     let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
     let (rr, gg, bb) = (&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]);
     let z = _mm256_setzero_ps();
-    let one = _mm256_set1_ps(1.0);
     let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
     let (n0, n1, n2) = (from_lanes(c.n[0]), from_lanes(c.n[1]), from_lanes(c.n[2]));
     let (rho, floor) = (from_lanes(c.rho), from_lanes(c.floor));
     let (mut num0, mut num1, mut num2) = (z, z, z);
-    let (mut den, mut res2, mut worst, mut gs) = (z, z, z, z);
+    let (mut den, mut res2, mut worst) = (z, z, z);
     for j in 0..k {
         let g = from_lanes(grey[j]);
-        let wj = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(g, floor), one);
+        // The 0/1 weight as a mask: a product with it is an `and`, which leaves the two
+        // multiply-add pipes to the sums (12 multiplies and multiply-adds a light → 9).
+        let base = _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor);
         let dot = _mm256_fmadd_ps(
             n2,
             from_lanes(zs[j]),
             _mm256_fmadd_ps(n1, from_lanes(ys[j]), _mm256_mul_ps(n0, from_lanes(xs[j]))),
         );
         let s = _mm256_max_ps(dot, z);
-        let r = _mm256_sub_ps(g, _mm256_mul_ps(rho, dot));
-        let ws = _mm256_mul_ps(wj, s);
+        let r = _mm256_fnmadd_ps(rho, dot, g);
+        let ws = _mm256_and_ps(base, s);
         num0 = _mm256_fmadd_ps(ws, from_lanes(rr[j]), num0);
         num1 = _mm256_fmadd_ps(ws, from_lanes(gg[j]), num1);
         num2 = _mm256_fmadd_ps(ws, from_lanes(bb[j]), num2);
         den = _mm256_fmadd_ps(ws, s, den);
-        res2 = _mm256_fmadd_ps(_mm256_mul_ps(wj, r), r, res2);
-        worst = _mm256_max_ps(worst, _mm256_mul_ps(_mm256_and_ps(r, magnitude), wj));
-        gs = _mm256_fmadd_ps(wj, g, gs);
+        res2 = _mm256_fmadd_ps(_mm256_and_ps(base, r), r, res2);
+        worst = _mm256_max_ps(worst, _mm256_and_ps(base, _mm256_and_ps(r, magnitude)));
     }
     BaseSums {
         num: lanes_of([num0, num1, num2]),
         den: to_lanes(den),
         res2: to_lanes(res2),
         worst: to_lanes(worst),
-        gsum: to_lanes(gs),
     }
 }
 
