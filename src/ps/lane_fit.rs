@@ -117,21 +117,19 @@ impl Unit {
 
 /// Every lane's solve of the packed symmetric normal equations `a` (xx, xy, xz, yy, yz,
 /// zz) against `b`, with [`crate::geom::solve3`]'s singularity test.
+///
+/// In f32 lanes, eight to a vector, not in f64 (four): the sums are f32 already, and the
+/// normal equations of a light set that spans its directions are well conditioned, so
+/// f32 cofactors add an error of the order of the sums' own rounding. In f64 the solve
+/// and its conversions were 7% of robust's instructions. The determinant's test is
+/// relative to the size of the matrix (as `solve3`'s), at 1e-9 of it: below that, the
+/// lights hardly leave a plane, and the f32 cofactors have no digits left.
 #[inline(always)]
 pub fn solve(a: &[V; 6], b: &[V; 3]) -> Fit {
-    let f = |v: &V| -> D {
-        let mut d = DZ;
-        for l in 0..L {
-            d[l] = f64::from(v[l]);
-        }
-        d
-    };
-    let [xx, xy, xz, yy, yz, zz] = [f(&a[0]), f(&a[1]), f(&a[2]), f(&a[3]), f(&a[4]), f(&a[5])];
-    let [bx, by, bz] = [f(&b[0]), f(&b[1]), f(&b[2])];
-    let mut out = Fit {
-        b: [DZ; 3],
-        ok: [false; L],
-    };
+    let [xx, xy, xz, yy, yz, zz] = a;
+    let [bx, by, bz] = b;
+    let mut x = [Z; 3];
+    let mut ok = [false; L];
     for l in 0..L {
         // Cofactors of the symmetric matrix.
         let c0 = yy[l] * zz[l] - yz[l] * yz[l];
@@ -142,13 +140,15 @@ pub fn solve(a: &[V; 6], b: &[V; 3]) -> Fit {
         let c5 = xx[l] * yy[l] - xy[l] * xy[l];
         let det = xx[l] * c0 + xy[l] * c1 + xz[l] * c2;
         let s = xx[l].abs() + yy[l].abs() + zz[l].abs();
-        let good = det.is_finite() & (det.abs() > 1e-12 * (s * s * s).max(1e-300));
+        let good = det.is_finite() & (det.abs() > 1e-9 * (s * s * s).max(f32::MIN_POSITIVE));
         let id = if good { 1.0 / det } else { 0.0 };
-        out.b[0][l] = (c0 * bx[l] + c1 * by[l] + c2 * bz[l]) * id;
-        out.b[1][l] = (c1 * bx[l] + c3 * by[l] + c4 * bz[l]) * id;
-        out.b[2][l] = (c2 * bx[l] + c4 * by[l] + c5 * bz[l]) * id;
-        out.ok[l] = good;
+        x[0][l] = (c0 * bx[l] + c1 * by[l] + c2 * bz[l]) * id;
+        x[1][l] = (c1 * bx[l] + c3 * by[l] + c4 * bz[l]) * id;
+        x[2][l] = (c2 * bx[l] + c4 * by[l] + c5 * bz[l]) * id;
+        ok[l] = good;
     }
+    let mut out = Fit::from_f32(&x);
+    out.ok = ok;
     out
 }
 
@@ -157,8 +157,8 @@ mod tests {
     use super::*;
     use crate::geom;
 
-    /// The lane-wise solve and unit normal agree with `geom::solve3` / `normalize`,
-    /// singular lanes included.
+    /// The lane-wise solve and unit normal agree with `geom::solve3` / `normalize` to
+    /// f32 precision, singular lanes included.
     #[test]
     fn lanes_match_geom() {
         let mats: [[[f64; 3]; 3]; L] = std::array::from_fn(|l| {
@@ -189,14 +189,22 @@ mod tests {
                 assert!(!unit.ok[l]);
                 continue;
             };
+            // The solve is in f32: a few units of its rounding, on matrices with
+            // condition numbers from 1.8 to 3.2.
+            let size = geom::norm(w);
             for i in 0..3 {
-                assert!((fit.b[i][l] - w[i]).abs() <= 1e-9 * (1.0 + w[i].abs()), "lane {l}");
+                assert!(
+                    (fit.b[i][l] - w[i]).abs() <= 1e-6 * size,
+                    "lane {l}: {} vs {}",
+                    fit.b[i][l],
+                    w[i]
+                );
             }
             let n = geom::normalize(w).unwrap();
             assert!(unit.ok[l]);
-            assert!((unit.rho[l] - geom::norm(w)).abs() < 1e-9);
+            assert!((unit.rho[l] - size).abs() <= 1e-6 * size);
             for i in 0..3 {
-                assert!((f64::from(unit.n[i][l]) - n[i]).abs() < 1e-6);
+                assert!((f64::from(unit.n[i][l]) - n[i]).abs() < 2e-6);
             }
         }
     }

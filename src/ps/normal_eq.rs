@@ -120,8 +120,8 @@ pub fn above_eq_any<const FMA: bool>(outer: &[Products], d: [&[V]; 3], g: &[V], 
 
 /// The normal equations of the band `above < g ≤ upto` (the IRLS start's darker half)
 /// and, per lane, Σ w·g² over it. With the fit b of these equations the start's residual
-/// scale is Q(b) = Σ w·g² − b·Σ w·g·l ([`band_squares`]), so the start needs no residual
-/// pass of its own. The cancellation leaves Q good to a few millionths of Σ w·g² (the
+/// scale is Q(b) = Σ w·g² − 2·b·Σ w·g·l + bᵀ(Σ w·l·lᵀ)b ([`band_squares`]), so the start
+/// needs no residual pass of its own. The cancellation leaves Q good to a few millionths of Σ w·g² (the
 /// f32 sums' rounding); the scale is floored at 1% of the albedo, where Q is still
 /// 3e-4 to 1e-3 of Σ w·g², so the scale is good to about 1% at the worst.
 #[inline(always)]
@@ -203,15 +203,19 @@ fn trace_count(a: &[V; 6]) -> V {
     cnt
 }
 
-/// Q(b) = Σ w·(g − b·l)² at the fit b of the weighted normal equations (A·b = c, with
-/// `c` = Σ w·g·l), from `g2` = Σ w·g²: Q(b) = Σ w·g² − 2·b·c + bᵀA·b, and bᵀA·b = b·c
-/// there. Never below 0 (see [`band_eq_any`]).
+/// Q(b) = Σ w·(g − b·l)² per lane from the weighted sums: `a` = Σ w·l·lᵀ (upper
+/// triangle), `c` = Σ w·g·l and `g2` = Σ w·g², as Σ w·g² − 2·b·c + bᵀa·b. At an exact
+/// fit bᵀa·b = b·c, but the fit is solved in f32 (`lane_fit::solve`): the whole
+/// quadratic is Q at the b in hand. Never below 0 (see [`band_eq_any`]).
 #[inline(always)]
-pub fn band_squares(c: &[V; 3], g2: V, b: &[D; 3]) -> V {
+pub fn band_squares(a: &[V; 6], c: &[V; 3], g2: V, b: &[D; 3]) -> V {
     let mut q = Z;
     for l in 0..L {
-        let bc = b[0][l] * f64::from(c[0][l]) + b[1][l] * f64::from(c[1][l]) + b[2][l] * f64::from(c[2][l]);
-        q[l] = (f64::from(g2[l]) - bc).max(0.0) as f32;
+        let [x, y, z] = [b[0][l], b[1][l], b[2][l]];
+        let h = |i: usize| f64::from(a[i][l]);
+        let quad = h(0) * x * x + h(3) * y * y + h(5) * z * z + 2.0 * (h(1) * x * y + h(2) * x * z + h(4) * y * z);
+        let bc = x * f64::from(c[0][l]) + y * f64::from(c[1][l]) + z * f64::from(c[2][l]);
+        q[l] = (f64::from(g2[l]) - 2.0 * bc + quad).max(0.0) as f32;
     }
     q
 }
@@ -345,7 +349,7 @@ mod tests {
 
     proptest! {
         /// The band's count (a rounded trace) matches a count taken sample by sample, and
-        /// the scale from its squares at the fit (Σ w·g² − b·c) matches the one from a sum
+        /// the scale from its squares at the fit (Σ w·g² − 2·b·c + bᵀA·b) matches the one from a sum
         /// of squares taken sample by sample to 1%, in the portable build and in the AVX2
         /// one.
         #[test]
@@ -379,7 +383,7 @@ mod tests {
                     band_eq_any::<false>(&outer, [&[], &[], &[]], &g, above, upto)
                 };
                 let fit = crate::ps::lane_fit::solve(&a, &c);
-                let q = band_squares(&c, g2, &fit.b);
+                let q = band_squares(&a, &c, g2, &fit.b);
                 let (want_cnt, want_q) = direct(&dirs, &g, above, upto, &fit.b);
                 for l in 0..L {
                     prop_assert_eq!(cnt[l], want_cnt[l], "lane {} count (fma {})", l, fma);

@@ -71,7 +71,7 @@ pub(super) fn irls_start<const FMA: bool>(
             dark[l] = redundant[l] & (cnt[l] >= 3.0) & sol.ok[l];
         }
         lane_fit::take_lanes(&mut fit.b, &sol.b, &dark);
-        let band = band_squares(&bv, g2, &sol.b);
+        let band = band_squares(&a, &bv, g2, &sol.b);
         for l in 0..L {
             s2[l] = if dark[l] { band[l] } else { s2[l] };
             s0[l] = if dark[l] { cnt[l] } else { s0[l] };
