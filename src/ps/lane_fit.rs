@@ -1,4 +1,6 @@
-//! The per-lane 3x3 solves and unit normals between the lane-wise passes, in f64 lanes.
+//! The per-lane 3x3 solves and unit normals between the lane-wise passes. They work in
+//! f32 lanes (until session 17 in f64); the scaled normals they hand on are kept in f64
+//! lanes ([`D`]), where the IRLS measures how far they move.
 //!
 //! Each step is a fixed loop over the [`L`] lanes with no branch and no `Option` (and `&`,
 //! not `&&`, between conditions), so the compiler turns it into vector instructions. Written per lane with `Option`s, this
@@ -52,21 +54,28 @@ impl Fit {
     }
 
     /// Unit normal (f32) and albedo |b| per lane; lanes without a normal get zero.
+    /// In f32 lanes (the normal is f32, and `b` came from an f32 solve): in f64 the square
+    /// roots and divisions took two vectors each, and the conversions as many again.
     #[inline(always)]
     pub fn unit(&self) -> Unit {
+        let b = self.to_f32();
         let mut n = [Z; 3];
-        let mut rho = DZ;
+        let mut r32 = Z;
         let mut ok = [false; L];
         for l in 0..L {
-            let (x, y, z) = (self.b[0][l], self.b[1][l], self.b[2][l]);
+            let (x, y, z) = (b[0][l], b[1][l], b[2][l]);
             let r = (x * x + y * y + z * z).sqrt();
             let good = self.ok[l] & r.is_finite() & (r > 1e-12);
             let s = if good { 1.0 / r } else { 0.0 };
-            n[0][l] = (x * s) as f32;
-            n[1][l] = (y * s) as f32;
-            n[2][l] = (z * s) as f32;
-            rho[l] = if good { r } else { 0.0 };
+            n[0][l] = x * s;
+            n[1][l] = y * s;
+            n[2][l] = z * s;
+            r32[l] = if good { r } else { 0.0 };
             ok[l] = good;
+        }
+        let mut rho = DZ;
+        for l in 0..L {
+            rho[l] = f64::from(r32[l]);
         }
         Unit { n, rho, ok }
     }
