@@ -524,7 +524,7 @@ fn robust_tile<const FMA: bool>(
             (lane_fit::solve(&a, &bv), cnt)
         };
         for l in 0..L {
-            fit.ok[l] &= live[blk][l] && cnt[l] >= 3.0;
+            fit.ok[l] &= live[blk][l] & (cnt[l] >= 3.0);
         }
         fits[blk] = fit;
         counts[blk] = cnt;
