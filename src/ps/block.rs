@@ -2,7 +2,7 @@
 //! once with the pixels in the vector lanes and the lights as the outer loop. Every pass
 //! over the lights is then straight-line vector code (one accumulator register per sum,
 //! no horizontal sums, no per-light branches), and the 3x3 solves are done lane-wise in
-//! f64 between passes ([`super::lane_fit`]).
+//! f32 between passes ([`super::lane_fit`]).
 //!
 //! A tile of [`TILE_PX`] pixels is gathered once from the native-depth frames into f32
 //! planes `[light][lane]` per block of [`L`] pixels (grey, RGB), in L1/L2. For `robust`

@@ -30,7 +30,7 @@ use super::{dirs_of, finish_pass, results, LaneTile, BLOCKS};
 /// Where a block's lanes start reweighting: the darker half of the base samples (specular
 /// light only ever adds) where there are enough of them and they give a fit, else every
 /// base sample from the base fit; and the scale of the residuals there. The block's
-/// waiting pixels (usually all eight or none) share one fit and one residual pass.
+/// waiting pixels (usually all eight or none) share one fit, whose sums give the scale.
 pub(super) struct Start {
     pub fit: Fit,
     pub unit: Unit,
