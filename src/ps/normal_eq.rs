@@ -82,9 +82,21 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[Products], g: &[V], w: Weights
             }
         };
     }
+    shared_portable::<FMA>(outer, g, w, |w, _, _, cnt| cnt + w.gt_select(ZF, ONE, ZF))
+}
+
+/// The portable loop of the shared lights' normal equations, with a fourth sum that
+/// `more(w, w·g, g, sum)` adds to per light (the count, or a threshold mode's extra sum).
+#[inline(always)]
+fn shared_portable<const FMA: bool>(
+    outer: &[Products],
+    g: &[V],
+    w: Weights<'_>,
+    more: impl Fn(F8, F8, F8, F8) -> F8,
+) -> Sums {
     let mut a = [ZF; 6];
     let mut b = [ZF; 3];
-    let mut cnt = ZF;
+    let mut fourth = ZF;
     for (j, (c, &g)) in outer.iter().zip(g).enumerate() {
         let w = w.at(j, F8(g));
         let wg = w * F8(g);
@@ -94,9 +106,9 @@ pub fn normal_eq_shared<const FMA: bool>(outer: &[Products], g: &[V], w: Weights
         for i in 0..3 {
             b[i] = F8(c[6 + i].0).mad::<FMA>(wg, b[i]);
         }
-        cnt = cnt + w.gt_select(ZF, ONE, ZF);
+        fourth = more(w, wg, F8(g), fourth);
     }
-    (vs(a), vs(b), cnt.0)
+    (vs(a), vs(b), fourth.0)
 }
 
 /// [`normal_eq_shared`] where the lights are shared (`outer` not empty), else
@@ -168,21 +180,8 @@ fn threshold_eq<const FMA: bool, const MODE: u8>(
             (with_trace_count(sums), e)
         };
     }
-    let mut a = [ZF; 6];
-    let mut b = [ZF; 3];
-    let mut e = ZF;
-    for (j, (c, &g)) in outer.iter().zip(g).enumerate() {
-        let w = w.at(j, F8(g));
-        let wg = w * F8(g);
-        for i in 0..6 {
-            a[i] = F8(c[i].0).mad::<FMA>(w, a[i]);
-        }
-        for i in 0..3 {
-            b[i] = F8(c[6 + i].0).mad::<FMA>(wg, b[i]);
-        }
-        e = extra(wg, F8(g), e);
-    }
-    (with_trace_count((vs(a), vs(b), Z)), e.0)
+    let (a, b, e) = shared_portable::<FMA>(outer, g, w, |_, wg, gv, e| extra(wg, gv, e));
+    (with_trace_count((a, b, Z)), e)
 }
 
 /// `sums` with the count of their 0/1 weights from Σ w·l·lᵀ with unit directions: its
