@@ -323,6 +323,21 @@ fn finish_pass<const FMA: bool>(
     n: [V; 3],
     rho: V,
 ) -> Finish {
+    #[cfg(target_arch = "x86_64")]
+    if let (true, Some(w), false) = (FMA, w, clamp_one) {
+        // SAFETY: `FMA` kernels are compiled only inside `run_avx2` and `run_avx512`,
+        // which run after a run-time AVX2 + FMA check.
+        #[allow(unsafe_code)]
+        let [n0, n1, n2, den, wsum, res2, inliers] =
+            unsafe { super::passes::weighted_finish_avx2(d, g, rgb, w, n, rho) };
+        return Finish {
+            num: [n0, n1, n2],
+            den,
+            wsum,
+            res2,
+            inliers,
+        };
+    }
     let k = g.len();
     let (xs, ys, zs) = (&d[0][..k], &d[1][..k], &d[2][..k]);
     let (rr, gg, bb) = (&rgb[0][..k], &rgb[1][..k], &rgb[2][..k]);

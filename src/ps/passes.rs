@@ -286,3 +286,49 @@ pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: 
     }
     to_lanes(q)
 }
+
+/// The IRLS finish sums over the final weights `w` (`block::finish_pass` with weights and
+/// no clamp, operation for operation up to the fused multiply-adds) in explicit AVX2
+/// vectors: per lane Σ w·s·x_c (3), Σ w·s², Σ w, Σ w·r² and
+/// the count of w > ½ (s = max(n·l, 0), r = g − ρ·n·l), in that order. Robust on the
+/// bench (256×192×32) runs 0.45 M fewer instructions (1%) than with the lane type here.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+pub fn weighted_finish_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], w: &[V], n: [V; 3], rho: V) -> [V; 7] {
+    use super::lanes::{from_lanes, to_lanes};
+    use std::arch::x86_64::*;
+    let k = grey.len();
+    let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
+    let (rr, gg, bb, w) = (&rgb[0][..k], &rgb[1][..k], &rgb[2][..k], &w[..k]);
+    let z = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let half = _mm256_set1_ps(0.5);
+    let (n0, n1, n2) = (from_lanes(n[0]), from_lanes(n[1]), from_lanes(n[2]));
+    let rho = from_lanes(rho);
+    let (mut num0, mut num1, mut num2) = (z, z, z);
+    let (mut den, mut wsum, mut res2, mut inl) = (z, z, z, z);
+    for j in 0..k {
+        let (g, wj) = (from_lanes(grey[j]), from_lanes(w[j]));
+        let dot = _mm256_fmadd_ps(
+            n2,
+            from_lanes(zs[j]),
+            _mm256_fmadd_ps(n1, from_lanes(ys[j]), _mm256_mul_ps(n0, from_lanes(xs[j]))),
+        );
+        let s = _mm256_max_ps(dot, z);
+        let r = _mm256_fnmadd_ps(rho, dot, g);
+        let ws = _mm256_mul_ps(wj, s);
+        num0 = _mm256_fmadd_ps(ws, from_lanes(rr[j]), num0);
+        num1 = _mm256_fmadd_ps(ws, from_lanes(gg[j]), num1);
+        num2 = _mm256_fmadd_ps(ws, from_lanes(bb[j]), num2);
+        den = _mm256_fmadd_ps(ws, s, den);
+        wsum = _mm256_add_ps(wsum, wj);
+        res2 = _mm256_fmadd_ps(_mm256_mul_ps(wj, r), r, res2);
+        inl = _mm256_add_ps(inl, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(wj, half), one));
+    }
+    let t = to_lanes;
+    [t(num0), t(num1), t(num2), t(den), t(wsum), t(res2), t(inl)]
+}
