@@ -1,9 +1,9 @@
 //! The robust solver's passes over the lights that are not normal equations: phase 1's
 //! fused pass over the base samples (the clean test's residual statistics and the finish
 //! sums), the squares over the base samples (the scale of an IRLS lane with few lights),
-//! and the IRLS weight pass (B). Each is written
-//! twice: on the lane type (the portable build) and in explicit AVX2 vectors (the AVX2
-//! builds).
+//! the IRLS weight pass (B) and the IRLS finish sums. Each is written twice: on the lane
+//! type (the portable build; the finish's is `block::finish_pass`) and in explicit AVX2
+//! vectors (the AVX2 builds).
 //!
 //! Written on the lane type only, inside the one large kernel function, the compiler
 //! kept the accumulators and constants in the sixteen registers by moving accumulators
