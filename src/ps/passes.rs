@@ -102,18 +102,10 @@ pub fn base_pass_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts
         // The 0/1 weight as a mask: a product with it is an `and`, which leaves the two
         // multiply-add pipes to the sums (12 multiplies and multiply-adds a light → 9).
         let base = _mm256_cmp_ps::<_CMP_GT_OQ>(g, floor);
-        let dot = _mm256_fmadd_ps(
-            n2,
-            from_lanes(zs[j]),
-            _mm256_fmadd_ps(n1, from_lanes(ys[j]), _mm256_mul_ps(n0, from_lanes(xs[j]))),
-        );
-        let s = _mm256_max_ps(dot, z);
-        let r = _mm256_fnmadd_ps(rho, dot, g);
+        let l = [xs[j], ys[j], zs[j]].map(from_lanes);
+        let (s, r) = shade([n0, n1, n2], rho, l, g);
         let ws = _mm256_and_ps(base, s);
-        num0 = _mm256_fmadd_ps(ws, from_lanes(rr[j]), num0);
-        num1 = _mm256_fmadd_ps(ws, from_lanes(gg[j]), num1);
-        num2 = _mm256_fmadd_ps(ws, from_lanes(bb[j]), num2);
-        den = _mm256_fmadd_ps(ws, s, den);
+        [num0, num1, num2, den] = albedo_sums([num0, num1, num2, den], ws, s, [rr[j], gg[j], bb[j]]);
         res2 = _mm256_fmadd_ps(_mm256_and_ps(base, r), r, res2);
         worst = _mm256_max_ps(worst, _mm256_and_ps(base, _mm256_and_ps(r, magnitude)));
     }
@@ -313,22 +305,51 @@ pub fn weighted_finish_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], w: &[V],
     let (mut den, mut wsum, mut res2, mut inl) = (z, z, z, z);
     for j in 0..k {
         let (g, wj) = (from_lanes(grey[j]), from_lanes(w[j]));
-        let dot = _mm256_fmadd_ps(
-            n2,
-            from_lanes(zs[j]),
-            _mm256_fmadd_ps(n1, from_lanes(ys[j]), _mm256_mul_ps(n0, from_lanes(xs[j]))),
-        );
-        let s = _mm256_max_ps(dot, z);
-        let r = _mm256_fnmadd_ps(rho, dot, g);
+        let l = [xs[j], ys[j], zs[j]].map(from_lanes);
+        let (s, r) = shade([n0, n1, n2], rho, l, g);
         let ws = _mm256_mul_ps(wj, s);
-        num0 = _mm256_fmadd_ps(ws, from_lanes(rr[j]), num0);
-        num1 = _mm256_fmadd_ps(ws, from_lanes(gg[j]), num1);
-        num2 = _mm256_fmadd_ps(ws, from_lanes(bb[j]), num2);
-        den = _mm256_fmadd_ps(ws, s, den);
+        [num0, num1, num2, den] = albedo_sums([num0, num1, num2, den], ws, s, [rr[j], gg[j], bb[j]]);
         wsum = _mm256_add_ps(wsum, wj);
         res2 = _mm256_fmadd_ps(_mm256_mul_ps(wj, r), r, res2);
         inl = _mm256_add_ps(inl, _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(wj, half), one));
     }
     let t = to_lanes;
     [t(num0), t(num1), t(num2), t(den), t(wsum), t(res2), t(inl)]
+}
+
+/// One light's shading s = max(n·l, 0) and residual r = g − ρ·(n·l), per lane: the base
+/// pass's and the IRLS finish's.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn shade(
+    n: [std::arch::x86_64::__m256; 3],
+    rho: std::arch::x86_64::__m256,
+    l: [std::arch::x86_64::__m256; 3],
+    g: std::arch::x86_64::__m256,
+) -> (std::arch::x86_64::__m256, std::arch::x86_64::__m256) {
+    use std::arch::x86_64::*;
+    let dot = _mm256_fmadd_ps(n[2], l[2], _mm256_fmadd_ps(n[1], l[1], _mm256_mul_ps(n[0], l[0])));
+    (_mm256_max_ps(dot, _mm256_setzero_ps()), _mm256_fnmadd_ps(rho, dot, g))
+}
+
+/// The colour albedo sums `[Σ ws·x_r, Σ ws·x_g, Σ ws·x_b, Σ ws·s]` with one light's
+/// weighted shading `ws`, its shading `s` and its samples `rgb` added.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn albedo_sums(
+    acc: [std::arch::x86_64::__m256; 4],
+    ws: std::arch::x86_64::__m256,
+    s: std::arch::x86_64::__m256,
+    rgb: [V; 3],
+) -> [std::arch::x86_64::__m256; 4] {
+    use super::lanes::from_lanes;
+    use std::arch::x86_64::*;
+    [
+        _mm256_fmadd_ps(ws, from_lanes(rgb[0]), acc[0]),
+        _mm256_fmadd_ps(ws, from_lanes(rgb[1]), acc[1]),
+        _mm256_fmadd_ps(ws, from_lanes(rgb[2]), acc[2]),
+        _mm256_fmadd_ps(ws, s, acc[3]),
+    ]
 }
