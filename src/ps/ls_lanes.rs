@@ -22,6 +22,9 @@ use super::lights::LightRows;
 use super::row_out::RowOut;
 use crate::stack::Stack;
 
+#[cfg(target_arch = "x86_64")]
+mod finish_avx2;
+
 /// How far ahead of the block being solved each frame's samples are fetched, in pixels.
 const PREFETCH_PX: usize = 64;
 
@@ -54,6 +57,9 @@ pub struct LsLights {
     wide: Vec<Wide>,
     /// `cos θ` of each of `wide`, ascending.
     wide_cos: Vec<f32>,
+    /// The constants above that the AVX2 finish reads, pre-broadcast.
+    #[cfg(target_arch = "x86_64")]
+    fin: finish_avx2::FinishConsts,
 }
 
 /// A light as the test for lights behind the surface reads it. A light at angle θ from
@@ -128,15 +134,18 @@ impl LsLights {
             .collect();
         wide.sort_by(|a, b| b.theta.total_cmp(&a.theta));
         let wide_cos = wide.iter().map(|w| w.theta.cos()).collect();
+        let (m, m_inv, axis) = (m.map(|v| v as f32), m_inv.map(|v| v as f32), axis.map(|v| v as f32));
         Self {
             wide,
             wide_cos,
             consts,
             pinv: pinv.to_vec(),
-            m: m.map(|v| v as f32),
-            m_inv: m_inv.map(|v| v as f32),
-            axis: axis.map(|v| v as f32),
+            m,
+            m_inv,
+            axis,
             min_cos,
+            #[cfg(target_arch = "x86_64")]
+            fin: finish_avx2::FinishConsts::new(LUMA, m, m_inv, axis, min_cos),
         }
     }
 
@@ -452,32 +461,26 @@ pub fn solve<const FMA: bool>(
             }
         }
         for (b, p0) in blocks.enumerate() {
-            if wanted[b] != 0 {
-                let lanes = (n - p0).min(L);
-                #[cfg(target_arch = "x86_64")]
-                let fast = FMA && lanes == L && rgb;
-                #[cfg(not(target_arch = "x86_64"))]
-                let fast = false;
-                let at = Block {
-                    p0,
-                    lanes,
-                    fast,
-                    avx512,
-                };
-                finish::<FMA>(&srcs, ll, at, &acc[b], wanted[b], col0, out);
+            if wanted[b] == 0 {
+                continue;
             }
+            #[cfg(target_arch = "x86_64")]
+            if simd[b] {
+                // SAFETY: as for the block sums above (`simd` is false without `FMA`).
+                #[allow(unsafe_code)]
+                unsafe {
+                    if avx512 {
+                        finish_avx2::finish_avx512(&srcs, ll, p0, &acc[b], wanted[b], col0, out);
+                    } else {
+                        finish_avx2::finish_avx2(&srcs, ll, p0, &acc[b], wanted[b], col0, out);
+                    }
+                }
+                continue;
+            }
+            let lanes = (n - p0).min(L);
+            finish::<FMA>(&srcs, ll, p0, lanes, &acc[b], wanted[b], col0, out);
         }
     }
-}
-
-/// Where [`finish`] works: block `p0` of the row segment, `lanes` real pixels; `fast`:
-/// a full RGB block on the AVX2 kernels (and `avx512`: with AVX-512 as well).
-#[derive(Debug, Clone, Copy)]
-struct Block {
-    p0: usize,
-    lanes: usize,
-    fast: bool,
-    avx512: bool,
 }
 
 /// A block's normal, albedo and confidence from its [`Sums`], into column `col0 + p0` of
@@ -486,18 +489,13 @@ struct Block {
 fn finish<const FMA: bool>(
     srcs: &[(&[u16], usize)],
     ll: &LsLights,
-    at: Block,
+    p0: usize,
+    lanes: usize,
     sums: &Sums,
     want: u32,
     col0: usize,
     out: &mut RowOut<'_>,
 ) {
-    let Block {
-        p0,
-        lanes,
-        fast,
-        avx512,
-    } = at;
     let k = ll.len();
     let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = *sums;
     let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = [
@@ -570,24 +568,7 @@ fn finish<const FMA: bool>(
             ll.wide.len()
         };
         let lights = &ll.wide[..wide];
-        let mut fix = None;
-        #[cfg(target_arch = "x86_64")]
-        if fast {
-            let nvv = [nv[0].0, nv[1].0, nv[2].0];
-            // SAFETY: as for the block sums above.
-            #[allow(unsafe_code)]
-            unsafe {
-                fix = Some(if avx512 {
-                    behind_avx512(srcs, lights, p0, nvv, live)
-                } else {
-                    behind_avx2(srcs, lights, p0, nvv, live)
-                });
-            }
-        }
-        let [cr, cg, cb, cd] = match fix {
-            Some([r, g, b, d]) => [F8(r), F8(g), F8(b), F8(d)],
-            None => behind_portable::<FMA>(srcs, lights, p0, lanes, nv),
-        };
+        let [cr, cg, cb, cd] = behind_portable::<FMA>(srcs, lights, p0, lanes, nv);
         // The corrections are Σ b·x̃ and Σ b² over the lights behind (b = n·l < 0).
         den = den - cd;
         num = [num[0] - cr, num[1] - cg, num[2] - cb];
