@@ -145,7 +145,7 @@ impl LsLights {
             axis,
             min_cos,
             #[cfg(target_arch = "x86_64")]
-            fin: finish_avx2::FinishConsts::new(LUMA, m, m_inv, axis, min_cos),
+            fin: finish_avx2::FinishConsts::new(LUMA, m, m_inv, axis, min_cos, dir.len()),
         }
     }
 

@@ -22,11 +22,16 @@ pub(super) struct FinishConsts {
     m_inv: [Splat; 6],
     axis: [Splat; 3],
     min_cos: Splat,
+    /// 1/k, and the confidence's cap for few lights, min(k/6, 1).
+    inv_k: Splat,
+    coverage: Splat,
 }
 
 impl FinishConsts {
-    pub(super) fn new(luma: [f32; 3], m: [f32; 6], m_inv: [f32; 6], axis: [f32; 3], min_cos: f32) -> Self {
+    pub(super) fn new(luma: [f32; 3], m: [f32; 6], m_inv: [f32; 6], axis: [f32; 3], min_cos: f32, k: usize) -> Self {
         Self {
+            inv_k: Splat::new(1.0 / k as f32),
+            coverage: Splat::new((k as f32 / 6.0).min(1.0)),
             luma: luma.map(Splat::new),
             m: m.map(Splat::new),
             m_inv: m_inv.map(Splat::new),
@@ -188,15 +193,13 @@ macro_rules! block_finish {
                 _mm256_max_ps(_mm256_mul_ps(num[2], inv_den), z),
             ];
             let n = ll.len();
-            let coverage = (n as f32 / 6.0).min(1.0);
-            let inv_k = 1.0 / n as f32;
-            let rel_rms = _mm256_mul_ps(_mm256_sqrt_ps(_mm256_mul_ps(res2, _mm256_set1_ps(inv_k))), ir);
+            let rel_rms = _mm256_mul_ps(_mm256_sqrt_ps(_mm256_mul_ps(res2, k(&f.inv_k))), ir);
             let conf = _mm256_mul_ps(
                 _mm256_min_ps(
                     _mm256_max_ps(_mm256_sub_ps(one, _mm256_mul_ps(rel_rms, _mm256_set1_ps(5.0))), z),
                     one,
                 ),
-                _mm256_set1_ps(coverage),
+                k(&f.coverage),
             );
             let inliers = n.min(usize::from(u16::MAX)) as u16;
             let kept = if n >= 3 {
