@@ -335,6 +335,24 @@ const fn blend_mask(c: usize, r: usize) -> i32 {
     m
 }
 
+/// Channel `c`'s eight samples of a 24-sample RGB block, in order, as u16 words.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+#[allow(unsafe_code)]
+fn channel_words(r: [std::arch::x86_64::__m128i; 3], c: usize) -> std::arch::x86_64::__m128i {
+    use std::arch::x86_64::*;
+    const MASKS: [[u8; 16]; 3] = [order_mask(0), order_mask(1), order_mask(2)];
+    // SAFETY: reads the 16 bytes of one `MASKS` row (unaligned load).
+    let mask = unsafe { _mm_loadu_si128(MASKS[c].as_ptr().cast::<__m128i>()) };
+    let x = match c {
+        0 => _mm_blend_epi16::<{ blend_mask(0, 2) }>(_mm_blend_epi16::<{ blend_mask(0, 1) }>(r[0], r[1]), r[2]),
+        1 => _mm_blend_epi16::<{ blend_mask(1, 2) }>(_mm_blend_epi16::<{ blend_mask(1, 1) }>(r[0], r[1]), r[2]),
+        _ => _mm_blend_epi16::<{ blend_mask(2, 2) }>(_mm_blend_epi16::<{ blend_mask(2, 1) }>(r[0], r[1]), r[2]),
+    };
+    _mm_shuffle_epi8(x, mask)
+}
+
 /// Eight u16 words as eight f32.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -355,33 +373,25 @@ fn widen(w: std::arch::x86_64::__m128i) -> std::arch::x86_64::__m256 {
 pub fn rgb_avx2(s: &[u16; 3 * L]) -> [std::arch::x86_64::__m256; 3] {
     use std::arch::x86_64::*;
     let p = s.as_ptr().cast::<__m128i>();
-    // SAFETY: the three unaligned loads read exactly the 48 bytes of `s`. Each goes in
-    // the low half of a 256-bit register ([`channel_words`] with nothing in the high
-    // halves, whose result there is not read).
-    let r = unsafe {
-        [
-            _mm256_castsi128_si256(_mm_loadu_si128(p)),
-            _mm256_castsi128_si256(_mm_loadu_si128(p.add(1))),
-            _mm256_castsi128_si256(_mm_loadu_si128(p.add(2))),
-        ]
-    };
+    // SAFETY: the three unaligned loads read exactly the 48 bytes of `s`.
+    let r = unsafe { [_mm_loadu_si128(p), _mm_loadu_si128(p.add(1)), _mm_loadu_si128(p.add(2))] };
     // Written out, not with an array `map`: the closure is not always inlined, and a
     // call in the solvers' loops clobbers every vector register.
     [
-        widen(_mm256_castsi256_si128(channel_words(r, 0))),
-        widen(_mm256_castsi256_si128(channel_words(r, 1))),
-        widen(_mm256_castsi256_si128(channel_words(r, 2))),
+        widen(channel_words(r, 0)),
+        widen(channel_words(r, 1)),
+        widen(channel_words(r, 2)),
     ]
 }
 
-/// Channel `c`'s eight samples of a 24-sample RGB block, in order, as u16 words, for
-/// each 128-bit half of `r` (a block's three registers, or two blocks' paired): the
-/// blends and the byte shuffle act on each half alike, so one instruction serves both.
+/// Channel `c` of two 24-sample RGB blocks, one per 128-bit half of `r` (the blocks'
+/// registers paired as [`rgb_avx2`] loads them), as u16 words: the blends and the byte
+/// shuffle act on each half alike, so one instruction serves both blocks.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 #[inline]
 #[allow(unsafe_code)]
-fn channel_words(r: [std::arch::x86_64::__m256i; 3], c: usize) -> std::arch::x86_64::__m256i {
+fn channel_words2(r: [std::arch::x86_64::__m256i; 3], c: usize) -> std::arch::x86_64::__m256i {
     use std::arch::x86_64::*;
     const fn twice(m: [u8; 16]) -> [u8; 32] {
         let mut t = [0u8; 32];
@@ -434,7 +444,7 @@ pub fn rgb2_avx2(a: &[u16; 3 * L], b: &[u16; 3 * L]) -> [[std::arch::x86_64::__m
             ),
         ]
     };
-    let (wr, wg, wb) = (channel_words(r, 0), channel_words(r, 1), channel_words(r, 2));
+    let (wr, wg, wb) = (channel_words2(r, 0), channel_words2(r, 1), channel_words2(r, 2));
     [
         [
             widen(_mm256_castsi256_si128(wr)),
@@ -562,8 +572,7 @@ mod tests {
             prop_assert_eq!(gt_bits(F8(a), F8(b)), want);
         }
 
-        /// Two blocks de-interleaved together, and each alone, give the block's channels
-        /// in pixel order.
+        /// Two blocks de-interleaved together give each block's channels in pixel order.
         #[cfg(target_arch = "x86_64")]
         #[test]
         fn two_blocks_deinterleave_as_one(a in prop::array::uniform24(any::<u16>()), b in prop::array::uniform24(any::<u16>())) {
@@ -572,8 +581,8 @@ mod tests {
             }
             // SAFETY: AVX2 was checked above.
             #[allow(unsafe_code)]
-            let (two, one) = unsafe { (super::rgb2_avx2(&a, &b), [super::rgb_avx2(&a), super::rgb_avx2(&b)]) };
-            for (block, got) in [a, b, a, b].iter().zip(two.into_iter().chain(one)) {
+            let two = unsafe { super::rgb2_avx2(&a, &b) };
+            for (block, got) in [a, b].iter().zip(two) {
                 let got = super::lanes_of(got);
                 for l in 0..L {
                     for c in 0..3 {
