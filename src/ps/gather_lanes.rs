@@ -92,9 +92,7 @@ macro_rules! gather_block {
         #[target_feature(enable = $features)]
         #[inline(never)]
         pub fn $name(gl: &GatherLights<'_>, at: usize, ahead: usize, clip: f32, out: BlockPlanes<'_>) -> BlockSums {
-            use super::lanes::{
-                check_block, from_lanes, lanes_of, prefetch, rgb2_avx2, rgb_avx2, rgb_block_unchecked, to_lanes,
-            };
+            use super::lanes::{check_block, from_lanes, lanes_of, prefetch, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let clipv = _mm256_set1_ps(clip);
@@ -106,60 +104,32 @@ macro_rules! gather_block {
                 rgb: [rr, gg, bb],
             } = out;
             check_block(at, gl.shortest);
-            // One light's samples into its planes and the sums.
-            macro_rules! put {
-                ($c:expr, $xr:expr, $xg:expr, $xb:expr, $grey:expr, $r:expr, $g:expr, $b:expr) => {{
-                    let c = $c;
-                    let (xr, xg, xb) = ($xr, $xg, $xb);
-                    macro_rules! k {
-                        ($i:literal) => {
-                            from_lanes(c[$i].0)
-                        };
-                    }
-                    *$r = to_lanes(_mm256_mul_ps(xr, k!(0)));
-                    *$g = to_lanes(_mm256_mul_ps(xg, k!(1)));
-                    *$b = to_lanes(_mm256_mul_ps(xb, k!(2)));
-                    let gv = _mm256_fmadd_ps(k!(5), xb, _mm256_fmadd_ps(k!(4), xg, _mm256_mul_ps(k!(3), xr)));
-                    let top = _mm256_max_ps(_mm256_max_ps(xr, xg), xb);
-                    let ok = _mm256_cmp_ps::<_CMP_LT_OQ>(top, clipv);
-                    let marked = _mm256_blendv_ps(unusable, gv, ok);
-                    *$grey = to_lanes(marked);
-                    p0 = _mm256_fmadd_ps(k!(6), gv, p0);
-                    p1 = _mm256_fmadd_ps(k!(7), gv, p1);
-                    p2 = _mm256_fmadd_ps(k!(8), gv, p2);
-                    gm = _mm256_min_ps(gm, marked);
-                }};
-            }
-            // Two lights at a time share their blends and shuffles (`rgb2_avx2`).
-            let k = gl.data.len().min(gl.consts.len()).min(grey.len()).min(rr.len()).min(gg.len()).min(bb.len());
-            let (data, consts) = (&gl.data[..k], &gl.consts[..k]);
-            let (grey, rr, gg, bb) = (&mut grey[..k], &mut rr[..k], &mut gg[..k], &mut bb[..k]);
-            let pairs = data
-                .chunks_exact(2)
-                .zip(consts.chunks_exact(2))
-                .zip(grey.chunks_exact_mut(2))
-                .zip(rr.chunks_exact_mut(2).zip(gg.chunks_exact_mut(2)).zip(bb.chunks_exact_mut(2)));
-            for (((s, c), grey), ((r, g), b)) in pairs {
-                prefetch(s[0], at + ahead);
-                prefetch(s[1], at + ahead);
+            let planes = grey.iter_mut().zip(rr.iter_mut()).zip(gg.iter_mut()).zip(bb.iter_mut());
+            for ((s, c), (((grey, r), g), b)) in gl.data.iter().zip(&gl.consts).zip(planes) {
+                prefetch(s, at + ahead);
                 // No call may sit in this loop, not even a cold panic (see
                 // `lanes::rgb_block_unchecked`).
                 // SAFETY: the block ends within the shortest frame (checked above).
                 #[allow(unsafe_code)]
-                let (a, bl) = unsafe { (rgb_block_unchecked(s[0], at), rgb_block_unchecked(s[1], at)) };
-                let [[ar, ag, ab], [br, bg, bb]] = rgb2_avx2(a, bl);
-                put!(&c[0], ar, ag, ab, &mut grey[0], &mut r[0], &mut g[0], &mut b[0]);
-                put!(&c[1], br, bg, bb, &mut grey[1], &mut r[1], &mut g[1], &mut b[1]);
-            }
-            if k % 2 == 1 {
-                let j = k - 1;
-                let s = data[j];
-                prefetch(s, at + ahead);
-                // SAFETY: as above.
-                #[allow(unsafe_code)]
                 let block = unsafe { rgb_block_unchecked(s, at) };
                 let [xr, xg, xb] = rgb_avx2(block);
-                put!(&consts[j], xr, xg, xb, &mut grey[j], &mut rr[j], &mut gg[j], &mut bb[j]);
+                macro_rules! k {
+                    ($i:literal) => {
+                        from_lanes(c[$i].0)
+                    };
+                }
+                *r = to_lanes(_mm256_mul_ps(xr, k!(0)));
+                *g = to_lanes(_mm256_mul_ps(xg, k!(1)));
+                *b = to_lanes(_mm256_mul_ps(xb, k!(2)));
+                let gv = _mm256_fmadd_ps(k!(5), xb, _mm256_fmadd_ps(k!(4), xg, _mm256_mul_ps(k!(3), xr)));
+                let top = _mm256_max_ps(_mm256_max_ps(xr, xg), xb);
+                let ok = _mm256_cmp_ps::<_CMP_LT_OQ>(top, clipv);
+                let marked = _mm256_blendv_ps(unusable, gv, ok);
+                *grey = to_lanes(marked);
+                p0 = _mm256_fmadd_ps(k!(6), gv, p0);
+                p1 = _mm256_fmadd_ps(k!(7), gv, p1);
+                p2 = _mm256_fmadd_ps(k!(8), gv, p2);
+                gm = _mm256_min_ps(gm, marked);
             }
             BlockSums {
                 proj: lanes_of([p0, p1, p2]),

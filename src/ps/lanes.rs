@@ -384,81 +384,6 @@ pub fn rgb_avx2(s: &[u16; 3 * L]) -> [std::arch::x86_64::__m256; 3] {
     ]
 }
 
-/// Channel `c` of two 24-sample RGB blocks, one per 128-bit half of `r` (the blocks'
-/// registers paired as [`rgb_avx2`] loads them), as u16 words: the blends and the byte
-/// shuffle act on each half alike, so one instruction serves both blocks.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-#[allow(unsafe_code)]
-fn channel_words2(r: [std::arch::x86_64::__m256i; 3], c: usize) -> std::arch::x86_64::__m256i {
-    use std::arch::x86_64::*;
-    const fn twice(m: [u8; 16]) -> [u8; 32] {
-        let mut t = [0u8; 32];
-        let mut i = 0;
-        while i < 16 {
-            t[i] = m[i];
-            t[i + 16] = m[i];
-            i += 1;
-        }
-        t
-    }
-    const MASKS: [[u8; 32]; 3] = [twice(order_mask(0)), twice(order_mask(1)), twice(order_mask(2))];
-    // SAFETY: reads the 32 bytes of one `MASKS` row (unaligned load).
-    let mask = unsafe { _mm256_loadu_si256(MASKS[c].as_ptr().cast::<__m256i>()) };
-    let x = match c {
-        0 => _mm256_blend_epi16::<{ blend_mask(0, 2) }>(_mm256_blend_epi16::<{ blend_mask(0, 1) }>(r[0], r[1]), r[2]),
-        1 => _mm256_blend_epi16::<{ blend_mask(1, 2) }>(_mm256_blend_epi16::<{ blend_mask(1, 1) }>(r[0], r[1]), r[2]),
-        _ => _mm256_blend_epi16::<{ blend_mask(2, 2) }>(_mm256_blend_epi16::<{ blend_mask(2, 1) }>(r[0], r[1]), r[2]),
-    };
-    _mm256_shuffle_epi8(x, mask)
-}
-
-/// Two 24-sample RGB blocks (two lights' samples of the same pixels) as three vectors
-/// of eight f32 each, `[a, b]`: [`rgb_avx2`] twice, with 30 instructions instead of 36.
-/// The blocks' registers are paired in the halves of 256-bit registers, so the blends
-/// and shuffles are shared; only the widening takes the halves apart again.
-///
-/// # Safety
-/// Callers outside AVX2 code must have checked that the CPU has AVX2.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-#[allow(unsafe_code)]
-pub fn rgb2_avx2(a: &[u16; 3 * L], b: &[u16; 3 * L]) -> [[std::arch::x86_64::__m256; 3]; 2] {
-    use std::arch::x86_64::*;
-    let (pa, pb) = (a.as_ptr().cast::<__m128i>(), b.as_ptr().cast::<__m128i>());
-    // Written out, not with closures: a closure is compiled without the function's
-    // target features, and a call in the solvers' loops clobbers every vector register.
-    // SAFETY: the six unaligned loads read exactly the 48 bytes of `a` and of `b`.
-    let r = unsafe {
-        [
-            _mm256_inserti128_si256::<1>(_mm256_castsi128_si256(_mm_loadu_si128(pa)), _mm_loadu_si128(pb)),
-            _mm256_inserti128_si256::<1>(
-                _mm256_castsi128_si256(_mm_loadu_si128(pa.add(1))),
-                _mm_loadu_si128(pb.add(1)),
-            ),
-            _mm256_inserti128_si256::<1>(
-                _mm256_castsi128_si256(_mm_loadu_si128(pa.add(2))),
-                _mm_loadu_si128(pb.add(2)),
-            ),
-        ]
-    };
-    let (wr, wg, wb) = (channel_words2(r, 0), channel_words2(r, 1), channel_words2(r, 2));
-    [
-        [
-            widen(_mm256_castsi256_si128(wr)),
-            widen(_mm256_castsi256_si128(wg)),
-            widen(_mm256_castsi256_si128(wb)),
-        ],
-        [
-            widen(_mm256_extracti128_si256::<1>(wr)),
-            widen(_mm256_extracti128_si256::<1>(wg)),
-            widen(_mm256_extracti128_si256::<1>(wb)),
-        ],
-    ]
-}
-
 /// [`rgb_avx2`] as lanes.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
@@ -570,26 +495,6 @@ mod tests {
                 }
             }
             prop_assert_eq!(gt_bits(F8(a), F8(b)), want);
-        }
-
-        /// Two blocks de-interleaved together give each block's channels in pixel order.
-        #[cfg(target_arch = "x86_64")]
-        #[test]
-        fn two_blocks_deinterleave_as_one(a in prop::array::uniform24(any::<u16>()), b in prop::array::uniform24(any::<u16>())) {
-            if !std::arch::is_x86_feature_detected!("avx2") {
-                return Ok(());
-            }
-            // SAFETY: AVX2 was checked above.
-            #[allow(unsafe_code)]
-            let two = unsafe { super::rgb2_avx2(&a, &b) };
-            for (block, got) in [a, b].iter().zip(two) {
-                let got = super::lanes_of(got);
-                for l in 0..L {
-                    for c in 0..3 {
-                        prop_assert_eq!(got[c][l], f32::from(block[3 * l + c]));
-                    }
-                }
-            }
         }
     }
 }

@@ -279,7 +279,7 @@ macro_rules! block_sums {
             simd: &[bool],
             sums: &mut [Sums],
         ) {
-            use super::lanes::{check_block, from_lanes, rgb2_avx2, rgb_avx2, rgb_block_unchecked, to_lanes};
+            use super::lanes::{check_block, from_lanes, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let one = _mm256_set1_ps(1.0);
             for (b, (acc, _)) in sums.iter_mut().zip(simd).enumerate().filter(|(_, (_, &s))| s) {
@@ -291,53 +291,32 @@ macro_rules! block_sums {
                 let (mut bx, mut by, mut bz) = (f(acc[6]), f(acc[7]), f(acc[8]));
                 let (mut g2, mut gmax) = (f(acc[9]), f(acc[10]));
                 check_block(p0 * 3, shortest);
-                // One light's samples into the sums.
-                macro_rules! add {
-                    ($c:expr, $xr:expr, $xg:expr, $xb:expr) => {{
-                        let c = $c;
-                        let (xr, xg, xb) = ($xr, $xg, $xb);
-                        macro_rules! k {
-                            ($i:literal) => {
-                                from_lanes(c[$i].0)
-                            };
-                        }
-                        let g = _mm256_fmadd_ps(k!(2), xb, _mm256_fmadd_ps(k!(1), xg, _mm256_mul_ps(k!(0), xr)));
-                        gmax = _mm256_max_ps(gmax, g);
-                        let g = _mm256_min_ps(g, one);
-                        g2 = _mm256_fmadd_ps(g, g, g2);
-                        rx = _mm256_fmadd_ps(k!(3), xr, rx);
-                        ry = _mm256_fmadd_ps(k!(4), xr, ry);
-                        rz = _mm256_fmadd_ps(k!(5), xr, rz);
-                        gx = _mm256_fmadd_ps(k!(6), xg, gx);
-                        gy = _mm256_fmadd_ps(k!(7), xg, gy);
-                        gz = _mm256_fmadd_ps(k!(8), xg, gz);
-                        bx = _mm256_fmadd_ps(k!(9), xb, bx);
-                        by = _mm256_fmadd_ps(k!(10), xb, by);
-                        bz = _mm256_fmadd_ps(k!(11), xb, bz);
-                    }};
-                }
-                // Two lights at a time share their blends and shuffles (`rgb2_avx2`).
-                let (pairs, pair_consts) = (srcs.chunks_exact(2), consts.chunks_exact(2));
-                let (last, last_consts) = (pairs.remainder(), pair_consts.remainder());
-                for (s, c) in pairs.zip(pair_consts) {
-                    prefetch(s[0].0, (p0 + PREFETCH_PX) * 3);
-                    prefetch(s[1].0, (p0 + PREFETCH_PX) * 3);
+                for (&(s, _), c) in srcs.iter().zip(consts) {
+                    prefetch(s, (p0 + PREFETCH_PX) * 3);
                     // No call may sit in this loop, not even a cold panic (see
                     // `lanes::rgb_block_unchecked`).
                     // SAFETY: the block ends within the shortest frame (checked above).
                     #[allow(unsafe_code)]
-                    let (a, b) = unsafe { (rgb_block_unchecked(s[0].0, p0 * 3), rgb_block_unchecked(s[1].0, p0 * 3)) };
-                    let [[ar, ag, ab], [br, bg, bb]] = rgb2_avx2(a, b);
-                    add!(&c[0], ar, ag, ab);
-                    add!(&c[1], br, bg, bb);
-                }
-                for (&(s, _), c) in last.iter().zip(last_consts) {
-                    prefetch(s, (p0 + PREFETCH_PX) * 3);
-                    // SAFETY: as above.
-                    #[allow(unsafe_code)]
                     let block = unsafe { rgb_block_unchecked(s, p0 * 3) };
                     let [xr, xg, xb] = rgb_avx2(block);
-                    add!(c, xr, xg, xb);
+                    macro_rules! k {
+                        ($i:literal) => {
+                            from_lanes(c[$i].0)
+                        };
+                    }
+                    let g = _mm256_fmadd_ps(k!(2), xb, _mm256_fmadd_ps(k!(1), xg, _mm256_mul_ps(k!(0), xr)));
+                    gmax = _mm256_max_ps(gmax, g);
+                    let g = _mm256_min_ps(g, one);
+                    g2 = _mm256_fmadd_ps(g, g, g2);
+                    rx = _mm256_fmadd_ps(k!(3), xr, rx);
+                    ry = _mm256_fmadd_ps(k!(4), xr, ry);
+                    rz = _mm256_fmadd_ps(k!(5), xr, rz);
+                    gx = _mm256_fmadd_ps(k!(6), xg, gx);
+                    gy = _mm256_fmadd_ps(k!(7), xg, gy);
+                    gz = _mm256_fmadd_ps(k!(8), xg, gz);
+                    bx = _mm256_fmadd_ps(k!(9), xb, bx);
+                    by = _mm256_fmadd_ps(k!(10), xb, by);
+                    bz = _mm256_fmadd_ps(k!(11), xb, bz);
                 }
                 // Written out, not with an array `map` (see `lanes::rgb_avx2`).
                 let t = to_lanes;
