@@ -153,6 +153,22 @@ impl LsLights {
         self.consts.len()
     }
 
+    /// The lights that may be behind a normal whose `n·axis` is `least` (the most tilted
+    /// of a block's): those wider than 90° − φ from the axis (φ = acos(least)), widest
+    /// first: cos θ < sin φ, with a margin for the f32 normal that covers 1e-3 rad
+    /// (sin(φ + δ) ≤ sin φ + δ), and every light once φ is near 90°. A count, not a
+    /// binary search and an `acos`: they were 5% of ls's time.
+    #[inline(always)]
+    fn wide_of(&self, least: f32) -> &[Wide] {
+        let wide = if least > 1e-3 {
+            let thr = (1.0 - least * least).max(0.0).sqrt() + 1e-3;
+            self.wide_cos.iter().map(|&c| usize::from(c < thr)).sum()
+        } else {
+            self.wide.len()
+        };
+        &self.wide[..wide]
+    }
+
     pub fn is_empty(&self) -> bool {
         self.consts.is_empty()
     }
@@ -557,18 +573,7 @@ fn finish<const FMA: bool>(
         // block's end have Σ g² = 0, so no normal).
         let live_facing = ir.gt_select(ZF, min_cos.gt_select(facing, facing, ONE), ONE);
         let least = live_facing.0.iter().fold(1.0f32, |m, &v| m.min(v));
-        // The lights wider than 90° − φ of the most tilted normal (φ = acos(least)),
-        // widest first: cos θ < sin φ, with a margin for the f32 normal that covers
-        // 1e-3 rad (sin(φ + δ) ≤ sin φ + δ), and every light once φ is near 90°. A
-        // count, not a binary search and an `acos`: they were 5% of ls's time.
-        let wide = if least > 1e-3 {
-            let thr = (1.0 - least * least).max(0.0).sqrt() + 1e-3;
-            ll.wide_cos.iter().map(|&c| usize::from(c < thr)).sum()
-        } else {
-            ll.wide.len()
-        };
-        let lights = &ll.wide[..wide];
-        let [cr, cg, cb, cd] = behind_portable::<FMA>(srcs, lights, p0, lanes, nv);
+        let [cr, cg, cb, cd] = behind_portable::<FMA>(srcs, ll.wide_of(least), p0, lanes, nv);
         // The corrections are Σ b·x̃ and Σ b² over the lights behind (b = n·l < 0).
         den = den - cd;
         num = [num[0] - cr, num[1] - cg, num[2] - cb];

@@ -10,7 +10,7 @@
 
 use super::super::lanes::{from_lanes, to_lanes, Splat, L, V};
 use super::super::row_out::RowOut;
-use super::{behind_avx2, behind_avx512, clipped, LsLights, Sums, Wide};
+use super::{behind_avx2, behind_avx512, clipped, LsLights, Sums};
 use std::arch::x86_64::*;
 
 /// The finish's constants, stored pre-broadcast (see [`Splat`]) so that every
@@ -82,19 +82,6 @@ fn least(v: __m256) -> f32 {
     let m = _mm_min_ps(m, _mm_movehl_ps(m, m));
     let m = _mm_min_ss(m, _mm_shuffle_ps::<0b01>(m, m));
     _mm_cvtss_f32(m)
-}
-
-/// The lights `wide` of which a normal at `least` (its `n·axis`) may face away, as in
-/// [`super::finish`].
-#[inline(always)]
-fn wide_lights(ll: &LsLights, least: f32) -> &[Wide] {
-    let wide = if least > 1e-3 {
-        let thr = (1.0 - least * least).max(0.0).sqrt() + 1e-3;
-        ll.wide_cos.iter().map(|&c| usize::from(c < thr)).sum()
-    } else {
-        ll.wide.len()
-    };
-    &ll.wide[..wide]
 }
 
 macro_rules! block_finish {
@@ -169,7 +156,7 @@ macro_rules! block_finish {
                     facing,
                     _mm256_and_ps(below, _mm256_cmp_ps::<_CMP_GT_OQ>(ir, z)),
                 );
-                let lights = wide_lights(ll, least(live_facing));
+                let lights = ll.wide_of(least(live_facing));
                 let [cr, cg, cb, cd] = $behind(
                     srcs,
                     lights,
