@@ -1,6 +1,7 @@
-//! `rgbn bench solve`: the solver's speed as ns per pixel·light sample, against one
-//! streaming pass (a sum over every sample) of the same stack in the same run, on a
-//! synthetic stack generated in memory (so any size can be timed without disk I/O).
+//! `rgbn bench solve` (and `rgbn bench edges`): the solvers' (or the depth-edge
+//! detector's) speed as ns per pixel·light sample, against one streaming pass (a sum over
+//! every sample) of the same stack in the same run, on a synthetic stack generated in
+//! memory (so any size can be timed without disk I/O).
 //! Also reports the process's peak resident memory against the stack's bytes.
 
 use std::time::Instant;
@@ -9,11 +10,12 @@ use anyhow::bail;
 use clap::Args;
 use serde_json::json;
 
+use rgbn::ps::edges::{self, EdgeOptions};
 use rgbn::ps::{self, synth, Method, SolveOptions};
 
 #[derive(Debug, Clone, Args)]
 pub struct BenchArgs {
-    /// Stage to time (only `solve`).
+    /// Stage to time: `solve` (the solvers of --method) or `edges` (depth edges).
     #[arg(value_name = "STAGE", default_value = "solve")]
     pub stage: String,
     #[arg(long, default_value_t = 1024)]
@@ -27,7 +29,7 @@ pub struct BenchArgs {
     /// and least), which on a shared machine follows the neighbours' load less.
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
-    /// Which solvers to time: ls, robust or both.
+    /// Which solvers `solve` times: ls, robust or both.
     #[arg(long, default_value = "both")]
     pub method: String,
 }
@@ -107,13 +109,36 @@ fn stream_once(stack: &rgbn::stack::Stack, runs: &mut Runs) -> u64 {
     sum
 }
 
-pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
-    if args.stage != "solve" {
-        bail!("unknown bench stage {:?}; known: solve", args.stage);
+/// One stage timed by the bench.
+#[derive(Debug, Clone, Copy)]
+enum Timed {
+    Solve(Method),
+    Edges,
+}
+
+impl Timed {
+    fn name(self) -> &'static str {
+        match self {
+            Timed::Solve(Method::Ls) => "ls",
+            Timed::Solve(Method::Robust) => "robust",
+            Timed::Edges => "edges",
+        }
     }
-    let methods: Vec<Method> = match args.method.as_str() {
-        "both" => vec![Method::Ls, Method::Robust],
-        m => vec![Method::parse(m).ok_or_else(|| anyhow::anyhow!("unknown --method {m:?}; known: ls, robust, both"))?],
+}
+
+pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
+    let methods =
+        || -> anyhow::Result<Vec<Method>> {
+            Ok(match args.method.as_str() {
+                "both" => vec![Method::Ls, Method::Robust],
+                m => vec![Method::parse(m)
+                    .ok_or_else(|| anyhow::anyhow!("unknown --method {m:?}; known: ls, robust, both"))?],
+            })
+        };
+    let stages: Vec<Timed> = match args.stage.as_str() {
+        "solve" => methods()?.into_iter().map(Timed::Solve).collect(),
+        "edges" => vec![Timed::Edges],
+        s => bail!("unknown bench stage {s:?}; known: solve, edges"),
     };
     if !(8..=16384).contains(&args.width) || !(8..=16384).contains(&args.height) || !(3..=1000).contains(&args.lights) {
         bail!("--width/--height must be 8..16384 and --lights 3..1000");
@@ -125,34 +150,55 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
     let stack_bytes = stack.sample_bytes() as f64;
     let truth = synth::normals(args.width, args.height);
     let every: Vec<bool> = vec![true; stack.pixels()];
-    // The stages run in rounds, the stream and each solver once per round, in
+    // The stages run in rounds, the stream and each stage once per round, in
     // alternating order: on a shared machine the neighbours' load drifts, and a ratio
     // of two runs taken side by side follows it less than a ratio of two best-of runs
     // taken minutes apart. Each result is dropped before the next run starts, so the
-    // peak memory is one solve's, not two.
+    // peak memory is one stage's, not two.
     let rounds = args.repeat.max(1);
     let mut stream = Runs::default();
-    let mut solves: Vec<Runs> = methods.iter().map(|_| Runs::default()).collect();
+    let mut runs: Vec<Runs> = stages.iter().map(|_| Runs::default()).collect();
     let mut sum = 0;
-    let mut quality: Vec<Option<(f64, f64, f64)>> = vec![None; methods.len()];
+    let mut quality: Vec<serde_json::Map<String, serde_json::Value>> = vec![Default::default(); stages.len()];
     for round in 0..rounds {
         if round % 2 == 0 {
             sum = stream_once(&stack, &mut stream);
         }
-        for (i, &m) in methods.iter().enumerate() {
-            let opts = SolveOptions {
-                method: m,
-                ..Default::default()
-            };
-            let (wall, cpu, res) = timed(|| ps::solve(&stack, &lights, None, &opts));
-            let (rgbn, stats) = res?;
-            solves[i].push(wall, cpu);
-            if round + 1 == rounds {
-                quality[i] = Some((
-                    ps::mean_angular_error(&rgbn, &truth, &every),
-                    stats.reweighted as f64 / stats.pixels as f64,
-                    stats.mean_iterations,
-                ));
+        for (i, &stage) in stages.iter().enumerate() {
+            let last = round + 1 == rounds;
+            let name = stage.name();
+            match stage {
+                Timed::Solve(method) => {
+                    let opts = SolveOptions {
+                        method,
+                        ..Default::default()
+                    };
+                    let (wall, cpu, res) = timed(|| ps::solve(&stack, &lights, None, &opts));
+                    let (rgbn, stats) = res?;
+                    runs[i].push(wall, cpu);
+                    if last {
+                        let q = &mut quality[i];
+                        q.insert(
+                            format!("{name}_normal_mae_deg"),
+                            ps::mean_angular_error(&rgbn, &truth, &every).into(),
+                        );
+                        q.insert(
+                            format!("{name}_reweighted_fraction"),
+                            (stats.reweighted as f64 / stats.pixels as f64).into(),
+                        );
+                        q.insert(format!("{name}_mean_irls_iterations"), stats.mean_iterations.into());
+                    }
+                }
+                Timed::Edges => {
+                    let (wall, cpu, res) =
+                        timed(|| edges::depth_edges(&stack, &lights, &every, &EdgeOptions::default()));
+                    let e = res?;
+                    runs[i].push(wall, cpu);
+                    if last {
+                        let n = e.strength.iter().filter(|&&s| s > 0.0).count();
+                        quality[i].insert("edges_pixels".into(), n.into());
+                    }
+                }
             }
         }
         if round % 2 == 1 {
@@ -161,7 +207,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
     }
     let (stream_s, stream_cpu) = stream.best();
     let mut out = json!({
-        "stage": "solve",
+        "stage": args.stage,
         "width": args.width,
         "height": args.height,
         "lights": args.lights,
@@ -178,11 +224,8 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
         "stream_checksum": sum,
         "repeat": args.repeat,
     });
-    for ((m, runs), q) in methods.iter().zip(&solves).zip(&quality) {
-        let name = match m {
-            Method::Ls => "ls",
-            Method::Robust => "robust",
-        };
+    for ((stage, runs), q) in stages.iter().zip(&runs).zip(quality) {
+        let name = stage.name();
         let (secs, cpu) = runs.best();
         let (paired, paired_min) = runs.paired(&stream);
         out[format!("{name}_s")] = secs.into();
@@ -193,10 +236,8 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
         out[format!("{name}_cpu_s")] = cpu.into();
         out[format!("{name}_cpu_ns_per_sample")] = (cpu * 1e9 / samples).into();
         out[format!("{name}_cpu_vs_stream")] = (cpu / stream_cpu).into();
-        if let Some((mae, reweighted, iterations)) = q {
-            out[format!("{name}_normal_mae_deg")] = (*mae).into();
-            out[format!("{name}_reweighted_fraction")] = (*reweighted).into();
-            out[format!("{name}_mean_irls_iterations")] = (*iterations).into();
+        for (k, v) in q {
+            out[k] = v;
         }
     }
     if let Some(rss) = peak_rss_bytes() {

@@ -24,7 +24,7 @@ use super::kernel::LUMA;
 use super::lights::light_rows;
 use crate::calib::Lights;
 use crate::rgbn::DepthEdges;
-use crate::stack::Stack;
+use crate::stack::{Image16, Stack};
 use crate::{Error, Result};
 
 /// Thresholds of the detector.
@@ -59,22 +59,98 @@ const MIN_TILT: f64 = 0.05;
 /// How to walk for one light: fixed for a distant light, per pixel for a near one.
 #[derive(Debug, Clone, Copy)]
 enum Walk {
-    /// Unit step (col, row) away from the light.
-    Fixed([f64; 2]),
+    /// Unit step (col, row) away from the light, and the 8-neighbour nearest it.
+    Fixed([f64; 2], [i64; 2]),
     /// The epipole (col, row) to walk away from.
     From([f64; 2]),
 }
 
 impl Walk {
-    fn at(&self, col: usize, row: usize) -> Option<[f64; 2]> {
+    fn fixed(d: [f64; 2]) -> Self {
+        Walk::Fixed(d, neighbour(d))
+    }
+
+    /// The unit walk direction at (col, row) and the 8-neighbour step nearest it.
+    #[inline]
+    fn at(&self, col: usize, row: usize) -> Option<([f64; 2], [i64; 2])> {
         match *self {
-            Walk::Fixed(d) => Some(d),
+            Walk::Fixed(d, n) => Some((d, n)),
             Walk::From(e) => {
                 let (dc, dr) = (col as f64 + 0.5 - e[0], row as f64 + 0.5 - e[1]);
                 let n = dc.hypot(dr);
-                (n > 1.0).then(|| [dc / n, dr / n])
+                (n > 1.0).then(|| {
+                    let d = [dc / n, dr / n];
+                    (d, neighbour(d))
+                })
             }
         }
+    }
+}
+
+/// The 8-neighbour step (col, row) nearest the unit direction `d`.
+fn neighbour(d: [f64; 2]) -> [i64; 2] {
+    let s = d[0].abs().max(d[1].abs());
+    [(d[0] / s).round() as i64, (d[1] / s).round() as i64]
+}
+
+/// Rows of one band of the image. Each band walks every light over its rows with the
+/// ratio image of its rows and [`HALO`] rows either side in a buffer of its own (about
+/// 80 KB at 612 columns, so it stays in L2 while the light's steps read it): one pass
+/// over the stack in all, where one pass per light over whole-image planes reread
+/// 1.25 MB per light from memory and cost two thread-pool dispatches per light.
+const BAND_ROWS: usize = 32;
+
+/// Rows above and below a band whose ratios its steps read: the 8-neighbour one row
+/// away, and the bilinear sample two pixels down the ray (rows up to 2 away, plus the
+/// row below for the interpolation).
+const HALO: usize = 3;
+
+/// Grey of row `row` of `img` (LUMA of the samples times the light's 1/intensity), into `out`.
+fn grey_row(img: &Image16, inv: [f32; 3], row: usize, out: &mut [f32]) {
+    let grey = |p: [u16; 3]| -> f32 {
+        LUMA[0] * f32::from(p[0]) * inv[0] + LUMA[1] * f32::from(p[1]) * inv[1] + LUMA[2] * f32::from(p[2]) * inv[2]
+    };
+    let w = out.len();
+    let ch = img.channels;
+    let samples = &img.data[row * w * ch..(row + 1) * w * ch];
+    if ch == 1 {
+        for (o, &v) in out.iter_mut().zip(samples) {
+            *o = grey([v, v, v]);
+        }
+    } else {
+        for (o, p) in out.iter_mut().zip(samples.chunks_exact(ch)) {
+            *o = grey([p[0], p[1], p[2]]);
+        }
+    }
+}
+
+/// A plane's rows `row0..` (whole rows of an image `w` × `h`).
+struct Rows<'a> {
+    v: &'a [f32],
+    row0: usize,
+    w: usize,
+    h: usize,
+}
+
+impl Rows<'_> {
+    #[inline]
+    fn at(&self, col: usize, row: usize) -> f32 {
+        self.v[(row - self.row0) * self.w + col]
+    }
+
+    /// Bilinear sample at pixel coordinates (col, row) of pixel centres; `None` outside
+    /// the image.
+    fn bilinear(&self, col: f64, row: f64) -> Option<f32> {
+        let (w, h) = (self.w, self.h);
+        if col < 0.0 || row < 0.0 || col > (w - 1) as f64 || row > (h - 1) as f64 {
+            return None;
+        }
+        let (c0, r0) = (col.floor() as usize, row.floor() as usize);
+        let (c1, r1) = ((c0 + 1).min(w - 1), (r0 + 1).min(h - 1));
+        let (tx, ty) = ((col - c0 as f64) as f32, (row - r0 as f64) as f32);
+        let top = self.at(c0, r0) * (1.0 - tx) + self.at(c1, r0) * tx;
+        let bot = self.at(c0, r1) * (1.0 - tx) + self.at(c1, r1) * tx;
+        Some(top * (1.0 - ty) + bot * ty)
     }
 }
 
@@ -90,19 +166,15 @@ pub fn depth_edges(stack: &Stack, lights: &Lights, mask: &[bool], opts: &EdgeOpt
             w * h
         )));
     }
-    let grey_of = |j: usize, i: usize| -> f32 {
-        let img = &stack.frames[rows.frame[j]].image;
-        let p = img.rgb(i);
-        let inv = rows.inv_rgb[j];
-        LUMA[0] * f32::from(p[0]) * inv[0] + LUMA[1] * f32::from(p[1]) * inv[1] + LUMA[2] * f32::from(p[2]) * inv[2]
-    };
+    let frame = |j: usize| &stack.frames[rows.frame[j]].image;
     // Max composite (second brightest), rows in parallel.
     let mut imax = vec![0.0f32; w * h];
     imax.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
         let mut top = vec![[0.0f32; 2]; w];
+        let mut grey = vec![0.0f32; w];
         for j in 0..rows.len() {
-            for (col, t) in top.iter_mut().enumerate() {
-                let v = grey_of(j, row * w + col);
+            grey_row(frame(j), rows.inv_rgb[j], row, &mut grey);
+            for (t, &v) in top.iter_mut().zip(&grey) {
                 if v > t[0] {
                     *t = [v, t[0]];
                 } else if v > t[1] {
@@ -114,81 +186,57 @@ pub fn depth_edges(stack: &Stack, lights: &Lights, mask: &[bool], opts: &EdgeOpt
             *o = t[1];
         }
     });
-    let mut best = vec![0.0f32; w * h];
-    let mut acc = vec![[0.0f32; 2]; w * h];
-    let mut ratio = vec![0.0f32; w * h];
-    for j in 0..rows.len() {
-        let walk = match &rows.position {
-            Some(pos) => {
-                // Orthographic view: world (x, y) = (col + 0.5, -(row + 0.5)).
-                let p = pos[j];
-                Walk::From([p[0], -p[1]])
-            }
+    let walks: Vec<(usize, Walk)> = (0..rows.len())
+        .filter_map(|j| match &rows.position {
+            // Orthographic view: world (x, y) = (col + 0.5, -(row + 0.5)).
+            Some(pos) => Some((j, Walk::From([pos[j][0], -pos[j][1]]))),
             None => {
                 let d = rows.dir[j];
                 let t = d[0].hypot(d[1]);
-                if t < MIN_TILT {
-                    continue;
-                }
                 // Away from the light: image x by -dx, image y (up) by -dy, i.e. row by +dy.
-                Walk::Fixed([-d[0] / t, d[1] / t])
+                (t >= MIN_TILT).then(|| (j, Walk::fixed([-d[0] / t, d[1] / t])))
             }
-        };
-        ratio.par_iter_mut().enumerate().for_each(|(i, r)| {
-            let m = imax[i];
-            *r = if m >= opts.min_lit {
-                (grey_of(j, i) / m).min(1.5)
-            } else {
-                0.0
-            };
-        });
-        best.par_chunks_mut(w)
-            .zip(acc.par_chunks_mut(w))
-            .enumerate()
-            .for_each(|(row, (bst, ac))| {
-                for col in 0..w {
-                    let i = row * w + col;
-                    if !mask[i] {
-                        continue;
+        })
+        .collect();
+    let mut best = vec![0.0f32; w * h];
+    let mut acc = vec![[0.0f32; 2]; w * h];
+    let band = BAND_ROWS * w;
+    best.par_chunks_mut(band)
+        .zip(acc.par_chunks_mut(band))
+        .enumerate()
+        .for_each(|(b, (bst, ac))| {
+            let r0 = b * BAND_ROWS;
+            let r1 = (r0 + BAND_ROWS).min(h);
+            let (lo, hi) = (r0.saturating_sub(HALO), (r1 + HALO).min(h));
+            let mut ratio = vec![0.0f32; (hi - lo) * w];
+            for &(j, walk) in &walks {
+                for (row, out) in (lo..hi).zip(ratio.chunks_exact_mut(w)) {
+                    grey_row(frame(j), rows.inv_rgb[j], row, out);
+                    for (r, &m) in out.iter_mut().zip(&imax[row * w..(row + 1) * w]) {
+                        *r = if m >= opts.min_lit { (*r / m).min(1.5) } else { 0.0 };
                     }
-                    let here = ratio[i];
-                    if here < opts.low {
-                        continue;
-                    }
-                    let Some(d) = walk.at(col, row) else { continue };
-                    // Step to the 8-neighbour nearest the walk direction.
-                    let s = d[0].abs().max(d[1].abs());
-                    let (nc, nr) = (
-                        col as i64 + (d[0] / s).round() as i64,
-                        row as i64 + (d[1] / s).round() as i64,
-                    );
-                    if nc < 0 || nr < 0 || nc >= w as i64 || nr >= h as i64 {
-                        continue;
-                    }
-                    let ni = nr as usize * w + nc as usize;
-                    let next = ratio[ni];
-                    if imax[ni] < opts.min_lit || next > opts.shadow_ratio * here {
-                        continue;
-                    }
-                    // The 8-neighbour step deviates from the ray by up to 22.5°, enough
-                    // to cross the side of a shadow that runs along the ray. Two pixels
-                    // down the exact ray must be in shadow too.
-                    let far = bilinear(&ratio, w, h, col as f64 + 2.0 * d[0], row as f64 + 2.0 * d[1]);
-                    if far.is_none_or(|v| v > opts.shadow_ratio * here) {
-                        continue;
-                    }
-                    let step = (here - next).min(1.0);
-                    if step < opts.low {
-                        continue;
-                    }
-                    // Towards the epipole, in image x right / y up.
-                    let u = [-d[0] as f32, d[1] as f32];
-                    ac[col][0] += step * u[0];
-                    ac[col][1] += step * u[1];
-                    bst[col] = bst[col].max(step);
                 }
-            });
-    }
+                let ratio = Rows {
+                    v: &ratio,
+                    row0: lo,
+                    w,
+                    h,
+                };
+                for row in r0..r1 {
+                    let i0 = (row - r0) * w;
+                    steps(
+                        &ratio,
+                        &imax,
+                        &mask[row * w..(row + 1) * w],
+                        row,
+                        walk,
+                        opts,
+                        &mut bst[i0..i0 + w],
+                        &mut ac[i0..i0 + w],
+                    );
+                }
+            }
+        });
     let keep = hysteresis(&best, w, h, opts.high, opts.low);
     let mut strength = vec![0.0f32; w * h];
     let mut occluder_dir = vec![[0.0f32; 2]; w * h];
@@ -202,18 +250,55 @@ pub fn depth_edges(stack: &Stack, lights: &Lights, mask: &[bool], opts: &EdgeOpt
     Ok(DepthEdges { strength, occluder_dir })
 }
 
-/// Bilinear sample of a row-major plane at pixel coordinates (col, row) of pixel centres;
-/// `None` outside the image.
-fn bilinear(v: &[f32], w: usize, h: usize, col: f64, row: f64) -> Option<f32> {
-    if col < 0.0 || row < 0.0 || col > (w - 1) as f64 || row > (h - 1) as f64 {
-        return None;
+/// One light's lit-to-shadow steps along row `row`, into that row's strongest step
+/// (`best`) and step-weighted sum of directions towards the epipole (`acc`).
+#[allow(clippy::too_many_arguments)]
+fn steps(
+    ratio: &Rows<'_>,
+    imax: &[f32],
+    mask: &[bool],
+    row: usize,
+    walk: Walk,
+    opts: &EdgeOptions,
+    best: &mut [f32],
+    acc: &mut [[f32; 2]],
+) {
+    let (w, h) = (ratio.w, ratio.h);
+    for col in 0..w {
+        if !mask[col] {
+            continue;
+        }
+        let here = ratio.at(col, row);
+        if here < opts.low {
+            continue;
+        }
+        let Some((d, step)) = walk.at(col, row) else { continue };
+        let (nc, nr) = (col as i64 + step[0], row as i64 + step[1]);
+        if nc < 0 || nr < 0 || nc >= w as i64 || nr >= h as i64 {
+            continue;
+        }
+        let (nc, nr) = (nc as usize, nr as usize);
+        let next = ratio.at(nc, nr);
+        if imax[nr * w + nc] < opts.min_lit || next > opts.shadow_ratio * here {
+            continue;
+        }
+        // The 8-neighbour step deviates from the ray by up to 22.5°, enough to cross
+        // the side of a shadow that runs along the ray. Two pixels down the exact ray
+        // must be in shadow too.
+        let far = ratio.bilinear(col as f64 + 2.0 * d[0], row as f64 + 2.0 * d[1]);
+        if far.is_none_or(|v| v > opts.shadow_ratio * here) {
+            continue;
+        }
+        let step = (here - next).min(1.0);
+        if step < opts.low {
+            continue;
+        }
+        // Towards the epipole, in image x right / y up.
+        let u = [-d[0] as f32, d[1] as f32];
+        acc[col][0] += step * u[0];
+        acc[col][1] += step * u[1];
+        best[col] = best[col].max(step);
     }
-    let (c0, r0) = (col.floor() as usize, row.floor() as usize);
-    let (c1, r1) = ((c0 + 1).min(w - 1), (r0 + 1).min(h - 1));
-    let (tx, ty) = ((col - c0 as f64) as f32, (row - r0 as f64) as f32);
-    let top = v[r0 * w + c0] * (1.0 - tx) + v[r0 * w + c1] * tx;
-    let bot = v[r1 * w + c0] * (1.0 - tx) + v[r1 * w + c1] * tx;
-    Some(top * (1.0 - ty) + bot * ty)
 }
 
 /// Canny-style two-level hysteresis: pixels ≥ `high`, and pixels ≥ `low` 8-connected to them.
