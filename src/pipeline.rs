@@ -50,8 +50,12 @@ pub fn write_lights(lights: &Lights, out: &Path) -> Result<()> {
 /// Write every view of an RGBN image: the PNGs and `rgbn.exr`.
 pub fn write_rgbn(rgbn: &Rgbn, out: &Path) -> Result<Vec<String>> {
     atomic::create_dir(out)?;
-    let mut files = png_out::write_all(out, rgbn)?;
-    exr_io::write_rgbn(&out.join("rgbn.exr"), rgbn)?;
+    let (pngs, exr) = rayon::join(
+        || png_out::write_all(out, rgbn),
+        || exr_io::write_rgbn(&out.join("rgbn.exr"), rgbn),
+    );
+    let mut files = pngs?;
+    exr?;
     files.push("rgbn.exr".into());
     Ok(files)
 }

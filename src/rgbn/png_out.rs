@@ -4,6 +4,8 @@
 
 use std::path::Path;
 
+use rayon::prelude::*;
+
 use super::{DepthEdges, Rgbn};
 use crate::render::{srgb_u8, toon::max_albedo};
 use crate::stack::image_io;
@@ -94,14 +96,18 @@ pub fn write_edges_png(path: &Path, width: usize, height: usize, e: &DepthEdges)
 
 /// Write every PNG view of `r` into `dir`.
 pub fn write_all(dir: &Path, r: &Rgbn) -> Result<Vec<String>> {
-    let mut files = vec!["normals.png", "albedo.png", "mask.png", "confidence.png"];
-    write_normals_png(&dir.join("normals.png"), r)?;
-    write_albedo_png(&dir.join("albedo.png"), r)?;
-    write_mask_png(&dir.join("mask.png"), r)?;
-    write_confidence_png(&dir.join("confidence.png"), r)?;
+    type Writer<'a> = Box<dyn Fn(&Path) -> Result<()> + Sync + 'a>;
+    let mut views: Vec<(&str, Writer<'_>)> = vec![
+        ("normals.png", Box::new(|p| write_normals_png(p, r))),
+        ("albedo.png", Box::new(|p| write_albedo_png(p, r))),
+        ("mask.png", Box::new(|p| write_mask_png(p, r))),
+        ("confidence.png", Box::new(|p| write_confidence_png(p, r))),
+    ];
     if let Some(e) = &r.edges {
-        write_edges_png(&dir.join("edges.png"), r.width, r.height, e)?;
-        files.push("edges.png");
+        views.push(("edges.png", Box::new(move |p| write_edges_png(p, r.width, r.height, e))));
     }
-    Ok(files.into_iter().map(String::from).collect())
+    // One file per core at a time: each PNG compresses on one thread, and one after
+    // the other they took a fifth of `rgbn solve`'s wall time.
+    views.par_iter().try_for_each(|(name, write)| write(&dir.join(name)))?;
+    Ok(views.into_iter().map(|(name, _)| name.to_string()).collect())
 }

@@ -11,6 +11,7 @@ pub mod lp;
 pub mod manifest;
 pub mod session;
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -190,15 +191,25 @@ impl Stack {
             )));
         }
         let white = self.white_level;
-        for f in &mut self.frames {
+        let dark_ref = &dark;
+        self.frames.par_iter_mut().for_each(|f| {
             let ch = f.image.channels;
-            for (k, s) in f.image.data.iter_mut().enumerate() {
-                let d = dark.sample(k / ch, k % ch);
+            let sub = |s: &mut u16, d: u16| {
                 if *s < white {
                     *s = s.saturating_sub(d);
                 }
+            };
+            if dark_ref.channels == ch {
+                // The common case, sample for sample: the compiler vectorises it.
+                for (s, &d) in f.image.data.iter_mut().zip(&dark_ref.data) {
+                    sub(s, d);
+                }
+            } else {
+                for (k, s) in f.image.data.iter_mut().enumerate() {
+                    sub(s, dark_ref.sample(k / ch, k % ch));
+                }
             }
-        }
+        });
         self.dark = Some(dark);
         Ok(())
     }

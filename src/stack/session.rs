@@ -10,6 +10,7 @@ use std::fs::{self, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::image_io::{self, LoadOptions};
@@ -181,17 +182,22 @@ pub fn read_stack(dir: &Path) -> Result<(Stack, Manifest)> {
     } else {
         read_journal(dir)?.into_iter().map(|e| e.meta).collect()
     };
+    // Frames decode in parallel: a PNG decodes on one core, and one by one a 96-frame
+    // session took 0.75–0.95 s to load on two cores where the solve takes 0.07 s.
+    let loaded: Vec<(FrameMeta, Image16)> = metas
+        .into_par_iter()
+        .filter(|meta| meta.kind != FrameKind::Ambient)
+        .map(|meta| {
+            let loaded = image_io::load(&dir.join(&meta.file), LoadOptions::default())?;
+            Ok((meta, loaded.image))
+        })
+        .collect::<Result<_>>()?;
     let mut dark: Option<Image16> = None;
     let mut frames = Vec::new();
-    for meta in metas {
-        let path = dir.join(&meta.file);
-        let loaded = image_io::load(&path, LoadOptions::default())?;
+    for (meta, image) in loaded {
         match meta.kind {
-            FrameKind::Dark => dark = Some(loaded.image),
-            FrameKind::Light => frames.push(Frame {
-                meta,
-                image: loaded.image,
-            }),
+            FrameKind::Dark => dark = Some(image),
+            FrameKind::Light => frames.push(Frame { meta, image }),
             FrameKind::Ambient => {}
         }
     }
