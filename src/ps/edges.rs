@@ -20,7 +20,9 @@
 
 use rayon::prelude::*;
 
+use super::block::avx2_available;
 use super::kernel::LUMA;
+use super::lanes::{self, L};
 use super::lights::light_rows;
 use crate::calib::Lights;
 use crate::rgbn::DepthEdges;
@@ -107,21 +109,66 @@ const HALO: usize = 3;
 
 /// Grey of row `row` of `img` (LUMA of the samples times the light's 1/intensity), into `out`.
 fn grey_row(img: &Image16, inv: [f32; 3], row: usize, out: &mut [f32]) {
-    let grey = |p: [u16; 3]| -> f32 {
-        LUMA[0] * f32::from(p[0]) * inv[0] + LUMA[1] * f32::from(p[1]) * inv[1] + LUMA[2] * f32::from(p[2]) * inv[2]
-    };
     let w = out.len();
     let ch = img.channels;
     let samples = &img.data[row * w * ch..(row + 1) * w * ch];
+    #[cfg(target_arch = "x86_64")]
+    if ch == 3 && avx2_available() {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        #[allow(unsafe_code)]
+        unsafe {
+            grey_rgb_avx2(samples, inv, out)
+        };
+        return;
+    }
+    grey_portable(samples, ch, inv, out);
+}
+
+/// LUMA·(r, g, b)·inv of one pixel, in the order of operations every path keeps, so
+/// that the vector rows give the same bits.
+#[inline]
+fn grey(p: [u16; 3], inv: [f32; 3]) -> f32 {
+    LUMA[0] * f32::from(p[0]) * inv[0] + LUMA[1] * f32::from(p[1]) * inv[1] + LUMA[2] * f32::from(p[2]) * inv[2]
+}
+
+/// [`grey_row`] one pixel at a time (`ch` samples per pixel, grey replicated).
+fn grey_portable(samples: &[u16], ch: usize, inv: [f32; 3], out: &mut [f32]) {
     if ch == 1 {
         for (o, &v) in out.iter_mut().zip(samples) {
-            *o = grey([v, v, v]);
+            *o = grey([v, v, v], inv);
         }
     } else {
         for (o, p) in out.iter_mut().zip(samples.chunks_exact(ch)) {
-            *o = grey([p[0], p[1], p[2]]);
+            *o = grey([p[0], p[1], p[2]], inv);
         }
     }
+}
+
+/// [`grey_row`] of RGB samples, eight pixels to a vector: the scalar loop was a third of
+/// the detector's time (the compiler does not vectorise the stride-3 reads).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn grey_rgb_avx2(samples: &[u16], inv: [f32; 3], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    // Written out: closures here do not always inherit AVX2 and would be calls.
+    let luma = [
+        _mm256_set1_ps(LUMA[0]),
+        _mm256_set1_ps(LUMA[1]),
+        _mm256_set1_ps(LUMA[2]),
+    ];
+    let inv8 = [_mm256_set1_ps(inv[0]), _mm256_set1_ps(inv[1]), _mm256_set1_ps(inv[2])];
+    let mut blocks = samples.chunks_exact(3 * L);
+    let mut outs = out.chunks_exact_mut(L);
+    for (s, o) in (&mut blocks).zip(&mut outs) {
+        let s: &[u16; 3 * L] = s.try_into().expect("a whole block");
+        let [r, g, b] = lanes::rgb_avx2(s);
+        let r = _mm256_mul_ps(_mm256_mul_ps(luma[0], r), inv8[0]);
+        let g = _mm256_mul_ps(_mm256_mul_ps(luma[1], g), inv8[1]);
+        let b = _mm256_mul_ps(_mm256_mul_ps(luma[2], b), inv8[2]);
+        let v = _mm256_add_ps(_mm256_add_ps(r, g), b);
+        o.copy_from_slice(&lanes::to_lanes(v));
+    }
+    grey_portable(blocks.remainder(), 3, inv, outs.into_remainder());
 }
 
 /// A plane's rows `row0..` (whole rows of an image `w` × `h`).
@@ -157,6 +204,11 @@ impl Rows<'_> {
 /// The depth-edge map of `stack` under `lights`, restricted to `mask` (edge pixels are
 /// always inside it; the shadow side may fall outside).
 pub fn depth_edges(stack: &Stack, lights: &Lights, mask: &[bool], opts: &EdgeOptions) -> Result<DepthEdges> {
+    banded(stack, lights, mask, opts, BAND_ROWS)
+}
+
+/// [`depth_edges`] in bands of `band_rows` rows (any band height gives the same map).
+fn banded(stack: &Stack, lights: &Lights, mask: &[bool], opts: &EdgeOptions, band_rows: usize) -> Result<DepthEdges> {
     let rows = light_rows(stack, lights)?;
     let (w, h) = (stack.width, stack.height);
     if mask.len() != w * h {
@@ -170,20 +222,17 @@ pub fn depth_edges(stack: &Stack, lights: &Lights, mask: &[bool], opts: &EdgeOpt
     // Max composite (second brightest), rows in parallel.
     let mut imax = vec![0.0f32; w * h];
     imax.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
-        let mut top = vec![[0.0f32; 2]; w];
+        // Brightest and second brightest so far, as max/min so that the loop vectorises:
+        // the second is the larger of itself and the smaller of the new grey and the
+        // old brightest.
+        let mut first = vec![0.0f32; w];
         let mut grey = vec![0.0f32; w];
         for j in 0..rows.len() {
             grey_row(frame(j), rows.inv_rgb[j], row, &mut grey);
-            for (t, &v) in top.iter_mut().zip(&grey) {
-                if v > t[0] {
-                    *t = [v, t[0]];
-                } else if v > t[1] {
-                    t[1] = v;
-                }
+            for ((t0, t1), &v) in first.iter_mut().zip(out.iter_mut()).zip(&grey) {
+                *t1 = t1.max(v.min(*t0));
+                *t0 = t0.max(v);
             }
-        }
-        for (o, t) in out.iter_mut().zip(&top) {
-            *o = t[1];
         }
     });
     let walks: Vec<(usize, Walk)> = (0..rows.len())
@@ -200,13 +249,13 @@ pub fn depth_edges(stack: &Stack, lights: &Lights, mask: &[bool], opts: &EdgeOpt
         .collect();
     let mut best = vec![0.0f32; w * h];
     let mut acc = vec![[0.0f32; 2]; w * h];
-    let band = BAND_ROWS * w;
+    let band = band_rows * w;
     best.par_chunks_mut(band)
         .zip(acc.par_chunks_mut(band))
         .enumerate()
         .for_each(|(b, (bst, ac))| {
-            let r0 = b * BAND_ROWS;
-            let r1 = (r0 + BAND_ROWS).min(h);
+            let r0 = b * band_rows;
+            let r1 = (r0 + band_rows).min(h);
             let (lo, hi) = (r0.saturating_sub(HALO), (r1 + HALO).min(h));
             let mut ratio = vec![0.0f32; (hi - lo) * w];
             for &(j, walk) in &walks {
@@ -330,6 +379,70 @@ pub fn hysteresis(s: &[f32], w: usize, h: usize, high: f32, low: f32) -> Vec<boo
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Bands see their neighbours' rows through the halo: one band of the whole image
+    /// and bands of 1, 2 and 5 rows find the same edges, on a scene with edges in many
+    /// directions (a dome's lights all round) and with near lights.
+    #[test]
+    fn any_band_height_gives_the_same_map() {
+        use crate::sim::{frames, truth, LightRig, SimConfig, SimWorld};
+        for rig in [LightRig::Dome, LightRig::NearDome { distance_widths: 3.0 }] {
+            let world = SimWorld::new(SimConfig {
+                rig,
+                width: 128,
+                height: 96,
+                lights: 12,
+                ..Default::default()
+            });
+            let stack = frames::render_stack(&world, true).unwrap();
+            let mut lights = truth::lights(&world);
+            same_map_in_any_band(&stack, &lights);
+            if rig == LightRig::Dome {
+                // Lights straight above or below the view walk exactly along a column,
+                // where the sample two pixels down the ray reads three rows away.
+                for (l, dy) in lights.lights.iter_mut().zip([0.6, -0.6]) {
+                    l.direction = crate::geom::normalize([0.0, dy, 0.8]).expect("not zero");
+                }
+                same_map_in_any_band(&stack, &lights);
+            }
+        }
+    }
+
+    fn same_map_in_any_band(stack: &Stack, lights: &Lights) {
+        let mask = vec![true; stack.pixels()];
+        let opts = EdgeOptions::default();
+        let whole = banded(stack, lights, &mask, &opts, stack.height).unwrap();
+        let n = whole.strength.iter().filter(|&&s| s > 0.0).count();
+        assert!(n > 50, "the scene has edges to find ({n})");
+        for rows in [1, 2, 5] {
+            let b = banded(stack, lights, &mask, &opts, rows).unwrap();
+            assert_eq!(b.strength, whole.strength, "bands of {rows}");
+            assert_eq!(b.occluder_dir, whole.occluder_dir, "bands of {rows}");
+        }
+    }
+
+    /// The vector grey rows give the scalar formula's bits, tail pixels included.
+    #[test]
+    fn grey_rows_match_the_scalar_formula() {
+        let w = 29;
+        let img = Image16 {
+            width: w,
+            height: 2,
+            channels: 3,
+            data: (0..w * 2 * 3)
+                .map(|k| (k as u32 * 2_654_435_761 % 65_536) as u16)
+                .collect(),
+        };
+        let inv = [1.3e-5, 0.7e-5, 2.1e-5];
+        for row in 0..2 {
+            let mut out = vec![0.0; w];
+            grey_row(&img, inv, row, &mut out);
+            for (col, &g) in out.iter().enumerate() {
+                let want = grey(img.rgb(row * w + col), inv);
+                assert_eq!(g.to_bits(), want.to_bits(), "row {row} col {col}");
+            }
+        }
+    }
 
     #[test]
     fn hysteresis_keeps_weak_pixels_only_when_connected() {
