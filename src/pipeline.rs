@@ -62,20 +62,33 @@ pub fn write_rgbn(rgbn: &Rgbn, out: &Path) -> Result<Vec<String>> {
 
 /// Render `styles` into `out/<style>.png`.
 pub fn render_styles(rgbn: &Rgbn, styles: &[&str], opts: &RenderOptions, out: &Path) -> Result<Vec<String>> {
-    let mut files = Vec::new();
-    for style in styles {
-        let pic = render::render(rgbn, style, opts)?;
-        let name = format!("{style}.png");
-        crate::stack::image_io::save_png8(
-            &out.join(&name),
-            pic.width() as usize,
-            pic.height() as usize,
-            3,
-            pic.as_raw(),
-        )?;
-        files.push(name);
+    let failed: std::sync::Mutex<Option<crate::Error>> = std::sync::Mutex::new(None);
+    let files = rayon::scope(|s| -> Result<Vec<String>> {
+        let mut files = Vec::new();
+        for style in styles {
+            let pic = render::render(rgbn, style, opts)?;
+            let name = format!("{style}.png");
+            let path = out.join(&name);
+            let failed = &failed;
+            // A PNG compresses on one thread: it does so while the next style renders
+            // on the pool (one after the other they were a third of `rgbn process`).
+            s.spawn(move |_| {
+                let (w, h) = (pic.width() as usize, pic.height() as usize);
+                if let Err(e) = crate::stack::image_io::save_png8(&path, w, h, 3, pic.as_raw()) {
+                    failed
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .get_or_insert(e);
+                }
+            });
+            files.push(name);
+        }
+        Ok(files)
+    })?;
+    match failed.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner) {
+        Some(e) => Err(e),
+        None => Ok(files),
     }
-    Ok(files)
 }
 
 /// Options of a whole run.

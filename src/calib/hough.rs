@@ -8,6 +8,7 @@
 
 use super::stats;
 use crate::sim::Circle;
+use rayon::prelude::*;
 
 /// A candidate circle and how much of its circumference has edge evidence (0..1).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,17 +77,22 @@ pub fn candidates(
     let thresh = stats::quantile(&mag, 0.9).max(edge_floor).max(1e-6);
     let edges: Vec<usize> = (0..w * h).filter(|&i| mag[i] >= thresh).collect();
     let mut acc = vec![0f32; w * h];
+    // The radii walked, and each one's vote (computed once, not per edge pixel).
+    let mut radii: Vec<(f64, f32)> = Vec::new();
+    let mut r = r_min;
+    while r <= r_max {
+        radii.push((r, (1.0 / r.sqrt()) as f32));
+        r += 1.0;
+    }
     for &i in &edges {
         let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
         let (dx, dy) = (f64::from(gx[i] / mag[i]), f64::from(gy[i] / mag[i]));
         for sign in [-1.0, 1.0] {
-            let mut r = r_min;
-            while r <= r_max {
+            for &(r, vote) in &radii {
                 let (cx, cy) = (x + sign * dx * r, y + sign * dy * r);
                 if cx >= 0.0 && cy >= 0.0 && (cx as usize) < w && (cy as usize) < h {
-                    acc[cy as usize * w + cx as usize] += (1.0 / r.sqrt()) as f32;
+                    acc[cy as usize * w + cx as usize] += vote;
                 }
-                r += 1.0;
             }
         }
     }
@@ -111,60 +117,74 @@ pub fn candidates(
     // outvote a whole rim): a sphere's rim is a stronger edge than the quantisation
     // contours of its own shading, which are circles about the same centre.
     let cap = stats::quantile(&edges.iter().map(|&i| mag[i]).collect::<Vec<_>>(), 0.995).max(thresh);
-    let mut out = Vec::new();
-    for (px, py) in peaks {
-        let mut hist = vec![0.0f64; nb];
-        let mut count = vec![0.0f64; nb];
-        let (cx, cy) = (px as f64 + 0.5, py as f64 + 0.5);
-        for &i in &edges {
-            let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
-            let d = (x - cx).hypot(y - cy);
-            if d < r_min || d > r_max {
-                continue;
+    // Squared radii just inside and outside the annulus: an edge pixel beyond them is
+    // surely out of it, without the (slow) `hypot` that decides the pixels near its rims.
+    let (in2, out2) = (r_min * r_min * (1.0 - 1e-9), r_max * r_max * (1.0 + 1e-9));
+    // Each peak's radius votes are its own: the peaks run on the pool, taken in order.
+    let per_peak: Vec<Vec<Candidate>> = peaks
+        .par_iter()
+        .map(|&(px, py)| {
+            let mut out = Vec::new();
+            let mut hist = vec![0.0f64; nb];
+            let mut count = vec![0.0f64; nb];
+            let (cx, cy) = (px as f64 + 0.5, py as f64 + 0.5);
+            for &i in &edges {
+                let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+                let d2 = (x - cx) * (x - cx) + (y - cy) * (y - cy);
+                if d2 < in2 || d2 > out2 {
+                    continue;
+                }
+                let d = (x - cx).hypot(y - cy);
+                if d < r_min || d > r_max {
+                    continue;
+                }
+                let radial =
+                    ((f64::from(gx[i]) * (x - cx) + f64::from(gy[i]) * (y - cy)) / (f64::from(mag[i]) * d)).abs();
+                if radial > 0.9 {
+                    let b = (d - r_min) as usize;
+                    hist[b] += f64::from(mag[i].min(cap) / cap) / d;
+                    count[b] += 1.0 / d;
+                }
             }
-            let radial = ((f64::from(gx[i]) * (x - cx) + f64::from(gy[i]) * (y - cy)) / (f64::from(mag[i]) * d)).abs();
-            if radial > 0.9 {
-                let b = (d - r_min) as usize;
-                hist[b] += f64::from(mag[i].min(cap) / cap) / d;
-                count[b] += 1.0 / d;
+            // Two-bin windows: the rim of a blurred edge spreads over neighbouring radii. The
+            // radii tried: the one most edge pixels sit at (a faint rim seen all round) and
+            // the two strongest (a rim stronger than the contours inside it).
+            let by = |h: &[f64]| -> Vec<(usize, f64)> {
+                let mut v: Vec<(usize, f64)> = (0..nb.saturating_sub(1)).map(|b| (b, h[b] + h[b + 1])).collect();
+                v.sort_by(|a, b| b.1.total_cmp(&a.1));
+                v
+            };
+            let (by_count, by_strength) = (by(&count), by(&hist));
+            let tries = by_count.iter().take(1).chain(by_strength.iter().take(8));
+            let mut taken: Vec<f64> = Vec::new();
+            for &(bi, _) in tries {
+                if taken.len() >= 3 {
+                    break;
+                }
+                let r = r_min + bi as f64 + 1.0;
+                if taken.iter().any(|&t| (t - r).abs() < 0.06 * r + 1.0) {
+                    continue;
+                }
+                // Edge pixels per unit length of circumference, about 2 for a complete rim.
+                let support = ((count[bi] + count[bi + 1]) / (2.0 * std::f64::consts::TAU)).min(1.0);
+                if support < 0.06 {
+                    continue;
+                }
+                taken.push(r);
+                out.push(Candidate {
+                    circle: Circle {
+                        x: cx * s,
+                        y: cy * s,
+                        r: r * s,
+                    },
+                    support,
+                    score: (hist[bi] + hist[bi + 1]).max(count[bi] + count[bi + 1]),
+                });
             }
-        }
-        // Two-bin windows: the rim of a blurred edge spreads over neighbouring radii. The
-        // radii tried: the one most edge pixels sit at (a faint rim seen all round) and
-        // the two strongest (a rim stronger than the contours inside it).
-        let by = |h: &[f64]| -> Vec<(usize, f64)> {
-            let mut v: Vec<(usize, f64)> = (0..nb.saturating_sub(1)).map(|b| (b, h[b] + h[b + 1])).collect();
-            v.sort_by(|a, b| b.1.total_cmp(&a.1));
-            v
-        };
-        let (by_count, by_strength) = (by(&count), by(&hist));
-        let tries = by_count.iter().take(1).chain(by_strength.iter().take(8));
-        let mut taken: Vec<f64> = Vec::new();
-        for &(bi, _) in tries {
-            if taken.len() >= 3 {
-                break;
-            }
-            let r = r_min + bi as f64 + 1.0;
-            if taken.iter().any(|&t| (t - r).abs() < 0.06 * r + 1.0) {
-                continue;
-            }
-            // Edge pixels per unit length of circumference, about 2 for a complete rim.
-            let support = ((count[bi] + count[bi + 1]) / (2.0 * std::f64::consts::TAU)).min(1.0);
-            if support < 0.06 {
-                continue;
-            }
-            taken.push(r);
-            out.push(Candidate {
-                circle: Circle {
-                    x: cx * s,
-                    y: cy * s,
-                    r: r * s,
-                },
-                support,
-                score: (hist[bi] + hist[bi + 1]).max(count[bi] + count[bi + 1]),
-            });
-        }
-    }
+            out
+        })
+        .collect();
+    let mut out: Vec<Candidate> = per_peak.into_iter().flatten().collect();
     out.sort_by(|a, b| b.score.total_cmp(&a.score));
     out.truncate(2 * max_candidates);
     out

@@ -15,6 +15,7 @@
 //!    compact highlight per frame that is not part of the static image (the locus of
 //!    highlights lies on it); a white sphere's shading fits a Lambertian sphere.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::hough;
@@ -193,8 +194,14 @@ pub fn find_spheres(stack: &Stack, view: &ViewModel, max_mirrors: usize) -> Foun
         images.push(stats::log_tone(img, eps));
     }
     images.push(max_s.clone());
-    for img in &images {
-        for c in hough::candidates(img, w, h, r_min, r_max, 0.0, 10) {
+    // The three searches, the rim fits and the interiors are independent per image and
+    // per candidate: each runs on the pool, and the results are taken in order.
+    let found: Vec<Vec<hough::Candidate>> = images
+        .par_iter()
+        .map(|img| hough::candidates(img, w, h, r_min, r_max, 0.0, 10))
+        .collect();
+    for found in found {
+        for c in found {
             let same = |o: &hough::Candidate| {
                 (o.circle.x - c.circle.x).hypot(o.circle.y - c.circle.y) < 0.1 * o.circle.r.min(c.circle.r)
                     && (o.circle.r - c.circle.r).abs() < 0.06 * o.circle.r + 1.0
@@ -205,41 +212,48 @@ pub fn find_spheres(stack: &Stack, view: &ViewModel, max_mirrors: usize) -> Foun
         }
     }
     cands.sort_by(|a, b| b.score.total_cmp(&a.score));
-    let mut scored: Vec<Scored> = Vec::new();
-    for c in &cands {
-        // The rim is sought in both images; the one that sees more of it wins.
-        // Unblurred: a blur moves the steepest point of a step next to a shading ramp.
-        let fits = [
-            rim::refine(&stat, w, h, c.circle, view, noise_stat_raw),
-            rim::refine(&max, w, h, c.circle, view, noise_max_raw),
-        ];
-        let Some(fit) = fits
-            .into_iter()
-            .flatten()
-            .max_by(|a, b| rim_quality(a).total_cmp(&rim_quality(b)))
-        else {
-            continue;
-        };
-        let dup = scored.iter().any(|s| {
-            let (a, b) = (s.fit.outline.circle, fit.outline.circle);
+    let fits: Vec<Option<RimFit>> = cands
+        .par_iter()
+        .map(|c| {
+            // The rim is sought in both images; the one that sees more of it wins.
+            // Unblurred: a blur moves the steepest point of a step next to a shading ramp.
+            let fits = [
+                rim::refine(&stat, w, h, c.circle, view, noise_stat_raw),
+                rim::refine(&max, w, h, c.circle, view, noise_max_raw),
+            ];
+            fits.into_iter()
+                .flatten()
+                .max_by(|a, b| rim_quality(a).total_cmp(&rim_quality(b)))
+        })
+        .collect();
+    let mut kept: Vec<(&hough::Candidate, RimFit)> = Vec::new();
+    for (c, fit) in cands.iter().zip(fits) {
+        let Some(fit) = fit else { continue };
+        let dup = kept.iter().any(|(_, s)| {
+            let (a, b) = (s.outline.circle, fit.outline.circle);
             (a.x - b.x).hypot(a.y - b.y) < 0.05 * a.r && (a.r - b.r).abs() < 0.03 * a.r
         });
-        if dup {
-            continue;
+        if !dup {
+            kept.push((c, fit));
         }
-        let inside = interior(stack, fit.outline.circle, &stat, noise_stat);
-        tracing::debug!(
-            "candidate {:?} (support {:.2}) -> {:?} coverage {:.2} rms {:.2} px, highlight {:.2} lambert {:.3}",
-            c.circle,
-            c.support,
-            fit.outline.circle,
-            fit.coverage,
-            fit.outline.rms_px,
-            inside.highlight_score,
-            inside.lambert_score
-        );
-        scored.push(Scored { fit, inside });
     }
+    let scored: Vec<Scored> = kept
+        .into_par_iter()
+        .map(|(c, fit)| {
+            let inside = interior(stack, fit.outline.circle, &stat, noise_stat);
+            tracing::debug!(
+                "candidate {:?} (support {:.2}) -> {:?} coverage {:.2} rms {:.2} px, highlight {:.2} lambert {:.3}",
+                c.circle,
+                c.support,
+                fit.outline.circle,
+                fit.coverage,
+                fit.outline.rms_px,
+                inside.highlight_score,
+                inside.lambert_score
+            );
+            Scored { fit, inside }
+        })
+        .collect();
     let mut found = Found {
         candidates: cands.len(),
         ..Default::default()

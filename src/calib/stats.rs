@@ -53,7 +53,10 @@ pub fn mean_max(stack: &Stack) -> (Vec<f32>, Vec<f32>) {
 pub fn static_max(stack: &Stack) -> (Vec<f32>, Vec<f32>) {
     let k = stack.len();
     let drop = if k >= 3 { k.div_ceil(6) } else { 0 };
-    per_pixel_sorted(stack, |vals| {
+    per_pixel(stack, |vals| {
+        // Unstable is the stable order here: values equal under `total_cmp` have the
+        // same bits. The mean sums in ascending order, so it keeps the full sort.
+        vals.sort_unstable_by(f32::total_cmp);
         let keep = &vals[..k - drop];
         let mean = keep.iter().sum::<f32>() / keep.len().max(1) as f32;
         (mean, vals.last().copied().unwrap_or(0.0))
@@ -65,20 +68,26 @@ pub fn static_max(stack: &Stack) -> (Vec<f32>, Vec<f32>) {
 /// Per-pixel median over the stack: the scene without anything that moves with the light.
 pub fn median(stack: &Stack) -> Vec<f32> {
     let k = stack.len();
-    per_pixel_sorted(stack, |vals| {
+    per_pixel(stack, |vals| {
         if k == 0 {
-            0.0
-        } else if k % 2 == 1 {
-            vals[k / 2]
+            return 0.0;
+        }
+        // A selection, not a sort: the order statistics are the sorted ones exactly, and
+        // the full sort per pixel was a tenth of a calibration.
+        let (below, &mut mid, _) = vals.select_nth_unstable_by(k / 2, f32::total_cmp);
+        if k % 2 == 1 {
+            mid
         } else {
-            0.5 * (vals[k / 2 - 1] + vals[k / 2])
+            let lower = below.iter().copied().max_by(f32::total_cmp).unwrap_or(mid);
+            0.5 * (lower + mid)
         }
     })
 }
 
-/// `reduce` applied to each pixel's grey values over the stack, sorted ascending (order
-/// statistics are what stay put while highlights move); one buffer per thread.
-fn per_pixel_sorted<T: Send>(stack: &Stack, reduce: impl Fn(&[f32]) -> T + Sync) -> Vec<T> {
+/// `reduce` applied to each pixel's grey values over the stack, in frame order, in a
+/// buffer it may reorder (order statistics are what stay put while highlights move);
+/// one buffer per thread.
+fn per_pixel<T: Send>(stack: &Stack, reduce: impl Fn(&mut [f32]) -> T + Sync) -> Vec<T> {
     let k = stack.len();
     (0..stack.pixels())
         .into_par_iter()
@@ -87,7 +96,6 @@ fn per_pixel_sorted<T: Send>(stack: &Stack, reduce: impl Fn(&[f32]) -> T + Sync)
             |vals: &mut Vec<f32>, i| {
                 vals.clear();
                 vals.extend((0..k).map(|f| grey(stack, f, i)));
-                vals.sort_by(f32::total_cmp);
                 reduce(vals)
             },
         )
