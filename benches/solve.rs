@@ -1,9 +1,10 @@
-//! Criterion benchmark of the solver against a streaming pass over the same stack
-//! (`cargo bench --bench solve`). `rgbn bench solve` reports the same ratios as JSON for
-//! any stack size.
+//! Criterion benchmark of the solvers and the depth-edge detector against a streaming
+//! pass over the same stack (`cargo bench --bench solve`). `rgbn bench solve` and
+//! `rgbn bench edges` report the same ratios as JSON for any stack size.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
+use rgbn::ps::edges::{self, EdgeOptions};
 use rgbn::ps::{self, synth, Method, SolveOptions};
 
 /// The allocator the binary runs with (see `rgbn::huge_pages`).
@@ -27,6 +28,10 @@ fn bench(c: &mut Criterion) {
             b.iter(|| ps::solve(&stack, &lights, None, &opts).expect("solve"))
         });
     }
+    let every = vec![true; stack.pixels()];
+    g.bench_function("edges", |b| {
+        b.iter(|| edges::depth_edges(&stack, &lights, &every, &EdgeOptions::default()).expect("edges"))
+    });
     g.finish();
 }
 
