@@ -57,6 +57,32 @@ pub struct SphereBody {
     pub mirror: bool,
 }
 
+/// Tile side of [`Scene`]'s per-tile height bound, in pixels.
+const TILE: usize = 8;
+
+/// Per tile of `TILE`×`TILE` pixels of a `w`×`h` height field, the largest height that
+/// [`Scene::height_at`] can return at a point of the tile: the max over the tile's
+/// texels and the ring around them (a point samples its texel's row and column and the
+/// next ones down and right, after a half-pixel shift), and 0 (outside the field).
+fn tile_max(height_px: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
+    let mut out = vec![0.0f32; tw * th];
+    for tr in 0..th {
+        let rows = (tr * TILE).saturating_sub(1)..((tr + 1) * TILE + 1).min(h);
+        for tc in 0..tw {
+            let cols = (tc * TILE).saturating_sub(1)..((tc + 1) * TILE + 1).min(w);
+            let mut m = 0.0f32;
+            for r in rows.clone() {
+                for &v in &height_px[r * w + cols.start..r * w + cols.end] {
+                    m = m.max(v);
+                }
+            }
+            out[tr * tw + tc] = m;
+        }
+    }
+    out
+}
+
 /// Per-pixel precomputed surface of the height field.
 #[derive(Debug, Clone)]
 pub struct Scene {
@@ -75,6 +101,10 @@ pub struct Scene {
     pub object_mask: Vec<bool>,
     /// Bilinear-sampled max of `height_px`, for ray-march termination.
     pub max_height: f32,
+    /// Per tile of [`TILE`]×[`TILE`] pixels, the largest height any point of the tile
+    /// samples (its texels and the ring of texels around them), so the shadow march
+    /// skips the exact height test where no height can reach the ray.
+    tile_max: Vec<f32>,
     pub spheres: Vec<SphereBody>,
     /// Pixels any part of which a sphere covers (they are supersampled).
     pub sphere_px: Vec<bool>,
@@ -160,6 +190,7 @@ impl Scene {
             shininess: 40.0,
             object_mask: vec![false; n],
             max_height: 0.0,
+            tile_max: Vec::new(),
             spheres: Vec::new(),
             sphere_px: vec![false; n],
         };
@@ -266,6 +297,7 @@ impl Scene {
             }
         }
         s.max_height = s.height_px.iter().copied().fold(0.0, f32::max);
+        s.tile_max = tile_max(&s.height_px, width, height);
         // Pixels where a sphere covers the object are not object pixels.
         for row in 0..height {
             for col in 0..width {
@@ -352,7 +384,8 @@ impl Scene {
         if fx < 0.0 || fy < 0.0 {
             return 0.0;
         }
-        let (c0, r0) = (fx.floor() as usize, fy.floor() as usize);
+        // Truncation is the floor here (fx, fy ≥ 0), without a libm call.
+        let (c0, r0) = (fx as usize, fy as usize);
         if c0 + 1 >= self.width || r0 + 1 >= self.height {
             return 0.0;
         }
@@ -401,10 +434,100 @@ impl Scene {
             if x < 0.0 || y_row < 0.0 || x >= self.width as f64 || y_row >= self.height as f64 {
                 return false;
             }
-            if f64::from(self.height_at(x, y_row)) > q[2] + 0.05 {
+            // The height test only where the tile's largest height (plus more than the
+            // rounding of a bilinear blend) could reach the ray: the answer is the same,
+            // and on the default scene the march was two thirds of `rgbn demo`'s CPU.
+            let tile = (y_row as usize / TILE) * self.width.div_ceil(TILE) + x as usize / TILE;
+            if f64::from(self.tile_max[tile]) + 1e-3 > q[2] + 0.05 && f64::from(self.height_at(x, y_row)) > q[2] + 0.05
+            {
                 return true;
             }
             t += step;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The march of [`Scene::shadowed`] with the exact height test at every step.
+    fn shadowed_every_step(s: &Scene, p: Vec3, to_light: Vec3, light_pos: Option<Vec3>) -> bool {
+        let horiz = (to_light[0] * to_light[0] + to_light[1] * to_light[1]).sqrt();
+        if horiz < 1e-9 || to_light[2] <= 0.0 {
+            return to_light[2] <= 0.0;
+        }
+        let step = 0.5 / horiz;
+        let max_t = light_pos.map_or(f64::INFINITY, |lp| geom::norm(geom::sub(lp, p)));
+        let top = f64::from(s.max_height) + 0.5;
+        let mut t = step;
+        while t < max_t {
+            let q = geom::add(p, geom::scale(to_light, t));
+            let (x, y_row) = (q[0], -q[1]);
+            if q[2] > top || x < 0.0 || y_row < 0.0 || x >= s.width as f64 || y_row >= s.height as f64 {
+                return false;
+            }
+            if f64::from(s.height_at(x, y_row)) > q[2] + 0.05 {
+                return true;
+            }
+            t += step;
+        }
+        false
+    }
+
+    /// Skipping the tiles no height can reach changes no answer: rays from the default
+    /// scene and from pillars towards lights all round, low and high, distant and near.
+    #[test]
+    fn tile_bounds_give_the_same_shadows() {
+        let s = Scene::build(SceneKind::Default, 256, 192, Projection::Orthographic, 1);
+        let (lit, dark) = same_shadows(&s, 7);
+        assert!(
+            dark > 500 && lit > 500,
+            "both answers are tested ({dark} shadowed, {lit} lit)"
+        );
+        // Walls on tile boundaries and one pixel off them, and ramps, where a point
+        // samples texels of the next tile.
+        let mut s = Scene::build(SceneKind::Sphere, 64, 48, Projection::Orthographic, 1);
+        for row in 0..48 {
+            for col in 0..64 {
+                let pillar = |a: usize, b: usize| (a..b).contains(&col) && (a..b).contains(&row);
+                // Ramps too: there a point blends in the next tile's texels.
+                let ramp = (0.9 * row as f32 - 10.0).max(0.0)
+                    + (1.3 * col as f32 - 40.0).max(0.0)
+                    + if row >= 40 { 3.0 } else { 0.0 };
+                s.height_px[row * 64 + col] = if pillar(16, 24) || pillar(31, 41) { 20.0 } else { ramp };
+            }
+        }
+        s.max_height = s.height_px.iter().copied().fold(0.0, f32::max);
+        s.tile_max = tile_max(&s.height_px, 64, 48);
+        let (lit, dark) = same_shadows(&s, 1);
+        assert!(
+            dark > 500 && lit > 500,
+            "both answers are tested ({dark} shadowed, {lit} lit)"
+        );
+    }
+
+    /// Rays from every `stride`-th pixel of `s` towards lights all round: the count of
+    /// (lit, shadowed) answers, each checked against [`shadowed_every_step`].
+    fn same_shadows(s: &Scene, stride: usize) -> (usize, usize) {
+        let (mut lit, mut dark) = (0, 0);
+        for i in (0..s.width * s.height).step_by(stride) {
+            let (col, row) = (i % s.width, i / s.width);
+            let p = [col as f64 + 0.5, -(row as f64 + 0.5), f64::from(s.height_px[i])];
+            for k in 0..12 {
+                let az = k as f64 * std::f64::consts::FRAC_PI_6 + 0.1;
+                let polar: f64 = [0.3, 0.8, 1.2, 1.45][k % 4];
+                let d = [polar.sin() * az.cos(), polar.sin() * az.sin(), polar.cos()];
+                let near = (k % 3 == 0).then(|| geom::add(p, geom::scale(d, 300.0)));
+                let got = s.shadowed(p, d, near);
+                assert_eq!(got, shadowed_every_step(s, p, d, near), "pixel {i}, light {k}");
+                if got {
+                    dark += 1;
+                } else {
+                    lit += 1;
+                }
+            }
+        }
+        (lit, dark)
     }
 }
