@@ -50,7 +50,7 @@ enum Command {
     Devices(cli::devices::DevicesArgs),
     /// The dome controller's logic behind a pseudo-terminal, with fault injection; prints the port path.
     DomeSim(cli::dome_sim::DomeSimArgs),
-    /// Time a hot stage against a streaming pass over the same data (`rgbn bench solve`).
+    /// Time a hot stage against a streaming pass over the same data (`rgbn bench solve`, `rgbn bench edges`).
     Bench(cli::bench::BenchArgs),
 }
 
