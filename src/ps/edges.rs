@@ -97,7 +97,7 @@ fn neighbour(d: [f64; 2]) -> [i64; 2] {
 
 /// Rows of one band of the image. Each band walks every light over its rows with the
 /// ratio image of its rows and [`HALO`] rows either side in a buffer of its own (about
-/// 80 KB at 612 columns, so it stays in L2 while the light's steps read it): one pass
+/// 93 KB at 612 columns, so it stays in L2 while the light's steps read it): one pass
 /// over the stack in all, where one pass per light over whole-image planes reread
 /// 1.25 MB per light from memory and cost two thread-pool dispatches per light.
 const BAND_ROWS: usize = 32;
