@@ -192,7 +192,8 @@ impl Rows<'_> {
         if col < 0.0 || row < 0.0 || col > (w - 1) as f64 || row > (h - 1) as f64 {
             return None;
         }
-        let (c0, r0) = (col.floor() as usize, row.floor() as usize);
+        // Truncation is the floor here (col, row ≥ 0), without a libm call.
+        let (c0, r0) = (col as usize, row as usize);
         let (c1, r1) = ((c0 + 1).min(w - 1), (r0 + 1).min(h - 1));
         let (tx, ty) = ((col - c0 as f64) as f32, (row - r0 as f64) as f32);
         let top = self.at(c0, r0) * (1.0 - tx) + self.at(c1, r0) * tx;

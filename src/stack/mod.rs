@@ -191,7 +191,6 @@ impl Stack {
             )));
         }
         let white = self.white_level;
-        let dark_ref = &dark;
         self.frames.par_iter_mut().for_each(|f| {
             let ch = f.image.channels;
             let sub = |s: &mut u16, d: u16| {
@@ -199,14 +198,14 @@ impl Stack {
                     *s = s.saturating_sub(d);
                 }
             };
-            if dark_ref.channels == ch {
+            if dark.channels == ch {
                 // The common case, sample for sample: the compiler vectorises it.
-                for (s, &d) in f.image.data.iter_mut().zip(&dark_ref.data) {
+                for (s, &d) in f.image.data.iter_mut().zip(&dark.data) {
                     sub(s, d);
                 }
             } else {
                 for (k, s) in f.image.data.iter_mut().enumerate() {
-                    sub(s, dark_ref.sample(k / ch, k % ch));
+                    sub(s, dark.sample(k / ch, k % ch));
                 }
             }
         });
