@@ -69,11 +69,24 @@ fn every_object_solves_without_speckle_at_shadow_boundaries() {
         let (robust, stats) = solve(Method::Robust);
         let (ls, _) = solve(Method::Ls);
         let (sr, sl) = (speckle(&robust), speckle(&ls));
+        let holes = (0..robust.pixels())
+            .filter(|&i| mask.data[i] && !robust.mask[i])
+            .count();
         eprintln!(
-            "{obj}: solved {}/{}, speckle robust {sr:.4} ls {sl:.4}",
+            "{obj}: solved {}/{}, speckle robust {sr:.4} ls {sl:.4}, holes {holes}",
             stats.solved,
             mask.count()
         );
+        // Pixels only one or two lights reach are solved from their shadows too
+        // (`ps::few_lit`), unless their albedo says the shadow is cast: rock's underside
+        // and the grey sphere's rim are filled (302 and 37 holes before), and what is left
+        // is cast shadow (rock under its ledge, horse between its legs: 98 and 92).
+        let allowed = match obj {
+            "rock" | "horse" => 120,
+            _ => 0,
+        };
+        assert!(holes <= allowed, "{obj}: {holes} unsolved pixels inside the mask");
+        assert_eq!(holes + stats.solved, mask.count(), "{obj}: solved count");
         assert!(
             stats.solved as f64 >= 0.95 * mask.count() as f64,
             "{obj} solved {}",

@@ -21,6 +21,7 @@
 //! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a
 //! run-time CPU check.
 
+use super::few_lit;
 use super::gather_lanes::GatherLights;
 #[cfg(target_arch = "x86_64")]
 use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
@@ -31,7 +32,7 @@ use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{above_eq_any, normal_eq_any, outer_products, NormalEq, Products, Weights};
 use super::passes::{base_pass, BaseConsts};
-use super::pixel::{CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, SCALE_FLOOR};
+use super::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, SCALE_FLOOR};
 use super::row_out::RowOut;
 use super::tile::NearGeometry;
 pub use irls::IrlsPlanes;
@@ -522,6 +523,8 @@ fn robust_tile<const FMA: bool>(
     let mut counts = [Z; BLOCKS];
     // Σ g over the base samples, from pass 2 (`None` where it took the projection).
     let mut gsums = [None; BLOCKS];
+    // Per block, the lanes with only one or two base samples ([`few_lit`]).
+    let mut few = [0u32; BLOCKS];
     for blk in 0..nb {
         if !live[blk].iter().any(|&v| v) {
             continue;
@@ -540,6 +543,7 @@ fn robust_tile<const FMA: bool>(
         };
         for l in 0..L {
             fit.ok[l] &= live[blk][l] & (cnt[l] >= 3.0);
+            few[blk] |= u32::from(live[blk][l] & (cnt[l] >= 0.5) & (cnt[l] < 2.5)) << l;
         }
         fits[blk] = fit;
         counts[blk] = cnt;
@@ -611,8 +615,31 @@ fn robust_tile<const FMA: bool>(
             waiting += 1;
         }
         out.put_block::<FMA>(slot0 + blk * L, keep, lanes, &u.n, &res.albedo, &res.conf, &res.inliers);
+        let mut rest = few[blk] & wanted[blk];
+        while rest != 0 {
+            let l = rest.trailing_zeros() as usize;
+            rest &= rest - 1;
+            out.put(slot0 + blk * L + l, &few_lit_lane(t, blk, l, floor[l]));
+        }
     }
     irls::reweight_tile::<FMA>(t, &mut reweight[..waiting], planes, slot0, out);
+}
+
+/// [`few_lit::solve`] on lane `l` of block `blk`, from the tile's planes.
+fn few_lit_lane(t: &LaneTile, blk: usize, l: usize, floor: f32) -> PixelResult {
+    let (d, r) = (t.dirs(blk), t.range(blk));
+    let (grey, rgb) = (
+        &t.grey[r.clone()],
+        [&t.rgb[0][r.clone()], &t.rgb[1][r.clone()], &t.rgb[2][r]],
+    );
+    let sample = |j: usize| {
+        (grey[j][l] > USABLE).then(|| few_lit::Sample {
+            dir: [d[0][j][l], d[1][j][l], d[2][j][l]],
+            grey: grey[j][l],
+            rgb: [rgb[0][j][l], rgb[1][j][l], rgb[2][j][l]],
+        })
+    };
+    few_lit::solve(t.k, sample, floor)
 }
 
 /// Σ g over a block's samples, per lane.
@@ -768,6 +795,76 @@ mod tests {
         for (w, h, k) in [(83, 41, 20), (301, 9, 33)] {
             lanes_match_on(w, h, k);
         }
+    }
+
+    /// Twelve lights from above only (elevations 20° to 90°, azimuths spread over 50°–130°
+    /// out of order, so that no lit subset lies in one plane), as psmImages' are: the
+    /// domes' undersides see one or two lights above the floor, and so does the ground in
+    /// their cast shadows. The lane-wise solver and the per-pixel reference solve the same
+    /// pixels; the undersides come out nearer their true normals than the baseline's, and
+    /// the cast-shadowed ground is refused.
+    #[test]
+    fn pixels_seen_by_one_or_two_lights_are_solved_alike_and_better_than_ls() {
+        let dirs: Vec<geom::Vec3> = (0..12)
+            .map(|i| {
+                let az = (50.0 + 80.0 * ((i * 5) % 12) as f64 / 11.0).to_radians();
+                let el = (20.0 + 70.0 * i as f64 / 11.0).to_radians();
+                [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
+            })
+            .collect();
+        let (w, h) = (320, 192);
+        let (stack, lights) = synth::stack_lit_by(w, h, &dirs, 5).unwrap();
+        let rows = light_rows(&stack, &lights).unwrap();
+        let truth = synth::normals(w, h);
+        let solve_with = |method| {
+            let pass = Pass {
+                stack: &stack,
+                rows: &rows,
+                mask: None,
+                exclude: &[],
+                method,
+                near: None,
+            };
+            let mut reference = Rgbn::empty(w, h);
+            solve::run_reference(&pass, &mut reference);
+            let mut lanes = Rgbn::empty(w, h);
+            solve::run_lanes(&pass, &mut lanes, false);
+            (reference, lanes)
+        };
+        let (reference, lanes) = solve_with(Method::Robust);
+        let (_, ls) = solve_with(Method::Ls);
+        for i in 0..w * h {
+            assert_eq!(lanes.mask[i], reference.mask[i], "mask at {i}");
+        }
+        let few: Vec<usize> = (0..w * h)
+            .filter(|&i| reference.mask[i] && reference.inliers[i] <= 2)
+            .collect();
+        let (mut robust_err, mut ls_err) = (0.0, 0.0);
+        for &i in &few {
+            // The flat ground in the domes' cast shadows would be turned away from the
+            // hidden lights (79° off): it is refused by its albedo, four times its
+            // neighbours'.
+            assert!(truth[i][2] < 0.999, "a cast-shadowed ground pixel {i} was kept");
+            assert!(geom::angle_deg_f32(lanes.normal[i], reference.normal[i]) < 0.05);
+            assert!(reference.confidence[i] <= 1.0 / 3.0 + 1e-6);
+            robust_err += geom::angle_deg_f32(reference.normal[i], truth[i]);
+            ls_err += geom::angle_deg_f32(ls.normal[i], truth[i]);
+        }
+        // 255 pixels on the domes' undersides: 13.5° against ls's 39.1°.
+        assert!(few.len() > 100, "{} pixels seen by one or two lights", few.len());
+        let n = few.len() as f64;
+        eprintln!(
+            "{} pixels: robust {:.2}°, ls {:.2}°",
+            few.len(),
+            robust_err / n,
+            ls_err / n
+        );
+        assert!(
+            robust_err < 0.5 * ls_err,
+            "robust {} vs ls {}",
+            robust_err / n,
+            ls_err / n
+        );
     }
 
     fn lanes_match_on(w: usize, h: usize, k: usize) {

@@ -12,6 +12,7 @@ pub mod block;
 pub mod dome;
 pub mod edge_eval;
 pub mod edges;
+pub mod few_lit;
 pub mod gather_lanes;
 pub mod integrate;
 pub mod kernel;

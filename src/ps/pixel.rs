@@ -16,6 +16,7 @@
 //!    lights within 45° of the mirror direction are cut at 2σ instead of 4.685σ: that is
 //!    where a specular lobe lands, and its broad tail is otherwise absorbed as a tilt.
 
+use super::few_lit;
 use super::kernel;
 use super::lights::Dirs;
 use crate::geom::{self, Vec3};
@@ -174,40 +175,83 @@ fn count_positive(w: &[f32]) -> usize {
     w.iter().filter(|&&v| v > 0.0).count()
 }
 
-/// Grey samples and the unshadowed, unclipped base weights into `s`; the least-squares
-/// fit over the base, or `None` when the pixel must be refused.
-fn prepare(px: &PixelIn<'_>, pinv: Option<Dirs<'_>>, keep_dark: bool, s: &mut Scratch) -> Option<Vec3> {
+/// What [`prepare`] found.
+enum Prepared {
+    /// The least-squares fit over the base samples.
+    Fit(Vec3),
+    /// One or two base samples: the pixel is [`few_lit`]'s, with this shadow floor.
+    FewLit(f32),
+    /// Fewer than three usable samples, or (without a mask) background.
+    Refused,
+}
+
+impl Prepared {
+    fn fit(self) -> Option<Vec3> {
+        match self {
+            Self::Fit(b) => Some(b),
+            Self::FewLit(_) | Self::Refused => None,
+        }
+    }
+}
+
+/// Grey samples and the unshadowed, unclipped base weights into `s`, and the
+/// least-squares fit over the base.
+fn prepare(px: &PixelIn<'_>, pinv: Option<Dirs<'_>>, keep_dark: bool, s: &mut Scratch) -> Prepared {
     let Scratch { grey: g, base, .. } = s;
     kernel::grey(px.rgb[0], px.rgb[1], px.rgb[2], g);
     let usable = count_positive(px.usable);
     if usable < 3 {
-        return None;
+        return Prepared::Refused;
     }
     // Nothing clipped: the shared pseudo-inverse gives the first fit in a third of the work.
     let b0 = match pinv {
         Some(p) if usable == count_positive(px.real) => kernel::project(p, g),
-        _ => weighted_fit(px, g, px.usable)?,
+        _ => match weighted_fit(px, g, px.usable) {
+            Some(b) => b,
+            None => return Prepared::Refused,
+        },
     };
     let rho0 = geom::norm(b0);
     if !keep_dark && rho0 < DARK_ALBEDO {
-        return None;
+        return Prepared::Refused;
     }
     let floor = (FLOOR_FRAC * rho0 as f32).max(1e-5);
     for ((bv, &u), &gv) in base.iter_mut().zip(px.usable).zip(g.iter()) {
         *bv = if gv > floor { u } else { 0.0 };
     }
-    if count_positive(base) < 3 {
-        return None;
+    let lit = count_positive(base);
+    if few_lit::applies(lit) {
+        return Prepared::FewLit(floor);
     }
-    weighted_fit(px, g, base)
+    if lit < 3 {
+        return Prepared::Refused;
+    }
+    match weighted_fit(px, g, base) {
+        Some(b) => Prepared::Fit(b),
+        None => Prepared::Refused,
+    }
+}
+
+/// [`few_lit::solve`] on the pixel [`prepare`] left in `s`.
+fn solve_few_lit(px: &PixelIn<'_>, s: &Scratch, floor: f32) -> PixelResult {
+    let sample = |j: usize| {
+        (px.usable[j] > 0.0).then(|| few_lit::Sample {
+            dir: [px.dirs.x[j], px.dirs.y[j], px.dirs.z[j]],
+            grey: s.grey[j],
+            rgb: [px.rgb[0][j], px.rgb[1][j], px.rgb[2][j]],
+        })
+    };
+    few_lit::solve(px.usable.len(), sample, floor)
 }
 
 /// Shadow/highlight rejection followed by Tukey IRLS. `pinv` as for [`solve_ls`].
 /// `keep_dark` solves dark pixels too (an explicit mask says the pixel is object);
 /// without a mask, pixels with no signal are left out.
 pub fn solve_robust(px: &PixelIn<'_>, pinv: Option<Dirs<'_>>, keep_dark: bool, s: &mut Scratch) -> PixelResult {
-    let Some(b) = prepare(px, pinv, keep_dark, s) else {
-        return PixelResult::masked();
+    let b = match prepare(px, pinv, keep_dark, s) {
+        Prepared::Fit(b) => b,
+        Prepared::FewLit(floor) => return solve_few_lit(px, s, floor),
+        Prepared::Refused => return PixelResult::masked(),
     };
     // The cheap path: residuals that look like noise need no reweighting.
     let rho = geom::norm(b) as f32;
@@ -230,7 +274,7 @@ pub fn solve_robust(px: &PixelIn<'_>, pinv: Option<Dirs<'_>>, keep_dark: bool, s
 /// instead of the pixel's own fit: the same rejection and reweighting, so the result is
 /// a local minimum of the same robust cost, possibly a different one.
 pub fn solve_robust_from(px: &PixelIn<'_>, init: Vec3, keep_dark: bool, s: &mut Scratch) -> PixelResult {
-    if prepare(px, None, keep_dark, s).is_none() {
+    if prepare(px, None, keep_dark, s).fit().is_none() {
         return PixelResult::masked();
     }
     irls(px, s, init, false)
@@ -247,7 +291,7 @@ pub fn robust_cost(
     sigma: f32,
     s: &mut Scratch,
 ) -> f64 {
-    if prepare(px, pinv, keep_dark, s).is_none() {
+    if prepare(px, pinv, keep_dark, s).fit().is_none() {
         return f64::INFINITY;
     }
     kernel::residuals(px.dirs, f32v(b), &s.grey, &mut s.resid);

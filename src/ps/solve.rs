@@ -153,6 +153,7 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
         )
         .reduce(PassCounts::default, std::ops::Add::add);
     if pass.method == Method::Robust {
+        counts.solved -= super::few_lit::refuse_implausible(out);
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
         counts.repaired += super::repair::repair_twice(pass, out);
     }
@@ -228,6 +229,7 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
         )
         .reduce(PassCounts::default, std::ops::Add::add);
     if pass.method == Method::Robust {
+        counts.solved -= super::few_lit::refuse_implausible(out);
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
         for _ in 0..2 {
             counts.repaired += super::repair::repair(pass, out);

@@ -109,8 +109,12 @@ pub fn frame(width: usize, height: usize, l: Vec3, seed: u64) -> Image16 {
 
 /// A `lights`-light synthetic stack with its (exact) lights.
 pub fn stack(width: usize, height: usize, lights: usize, seed: u64) -> Result<(Stack, Lights)> {
-    let dirs = dome_directions(lights, 12.0, 60.0);
-    let files: Vec<String> = (0..lights).map(session::light_file_name).collect();
+    stack_lit_by(width, height, &dome_directions(lights, 12.0, 60.0), seed)
+}
+
+/// [`stack`] under the light directions `dirs` (unit, towards the lights).
+pub fn stack_lit_by(width: usize, height: usize, dirs: &[Vec3], seed: u64) -> Result<(Stack, Lights)> {
+    let files: Vec<String> = (0..dirs.len()).map(session::light_file_name).collect();
     let frames = dirs
         .iter()
         .enumerate()
@@ -126,7 +130,7 @@ pub fn stack(width: usize, height: usize, lights: usize, seed: u64) -> Result<(S
         })
         .collect();
     let stack = Stack::new(frames, 65535)?;
-    let lights = Lights::from_directions(&files, &dirs, LightSource::Sim)?;
+    let lights = Lights::from_directions(&files, dirs, LightSource::Sim)?;
     Ok((stack, lights))
 }
 
