@@ -781,9 +781,10 @@ pub fn dispatch(
 mod tests {
     use super::super::solve::{self, Pass};
     use super::super::tile::NearGeometry;
-    use super::super::{light_rows, synth, Method};
+    use super::super::{light_rows, synth, LightRows, Method};
     use crate::geom;
     use crate::rgbn::Rgbn;
+    use crate::stack::Stack;
 
     /// The lane-wise solvers (AVX2 + FMA where the CPU has them, and the portable ones)
     /// give the per-pixel reference's answers on a stack with shadows, speculars and
@@ -794,6 +795,23 @@ mod tests {
     fn lanes_match_the_per_pixel_reference() {
         for (w, h, k) in [(83, 41, 20), (301, 9, 33)] {
             lanes_match_on(w, h, k);
+        }
+    }
+
+    /// Every pixel of `stack`, no mask, nothing excluded.
+    fn whole_image<'a>(
+        stack: &'a Stack,
+        rows: &'a LightRows,
+        method: Method,
+        near: Option<NearGeometry<'a>>,
+    ) -> Pass<'a> {
+        Pass {
+            stack,
+            rows,
+            mask: None,
+            exclude: &[],
+            method,
+            near,
         }
     }
 
@@ -817,14 +835,7 @@ mod tests {
         let rows = light_rows(&stack, &lights).unwrap();
         let truth = synth::normals(w, h);
         let solve_with = |method| {
-            let pass = Pass {
-                stack: &stack,
-                rows: &rows,
-                mask: None,
-                exclude: &[],
-                method,
-                near: None,
-            };
+            let pass = whole_image(&stack, &rows, method, None);
             let mut reference = Rgbn::empty(w, h);
             solve::run_reference(&pass, &mut reference);
             let mut lanes = Rgbn::empty(w, h);
@@ -892,14 +903,7 @@ mod tests {
             reference: reference_px,
         };
         for (method, near) in [(Method::Ls, None), (Method::Robust, None), (Method::Ls, Some(geo))] {
-            let pass = Pass {
-                stack: &stack,
-                rows: &rows,
-                mask: None,
-                exclude: &[],
-                method,
-                near,
-            };
+            let pass = whole_image(&stack, &rows, method, near);
             let mut reference = Rgbn::empty(stack.width, stack.height);
             solve::run_reference(&pass, &mut reference);
             for portable in [false, true] {
