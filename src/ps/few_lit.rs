@@ -8,7 +8,7 @@
 //! not reach the point, so under Lambert's law with attached shadows, n·l ≤ 0 (or a cast
 //! shadow, where nothing can be said). The fit here:
 //!
-//! - reproduces the lit samples exactly (weight 1);
+//! - fits the lit samples (weight 1);
 //! - asks a very little of each shadowed sample (weight [`SHADOW_WEIGHT`]) that its
 //!   light be at grazing: a tie-break that, among the normals that explain the lit
 //!   samples, picks the one that puts the shadowed lights nearest the terminator;
@@ -53,7 +53,8 @@ pub const ALBEDO_RATIO: f32 = 1.5;
 /// The neighbourhood of [`refuse_implausible`]: a square this many pixels either side.
 const NEIGHBOURS_PX: usize = 4;
 
-/// Re-solves at most: the hinge set settles in one to three on real data.
+/// Fits at most: the block test's pixels take three to six (the first without a hinge, the
+/// last only confirming the held set), the unit tests' two-light pixel six.
 const MAX_ROUNDS: usize = 10;
 
 /// One light's sample at the pixel, divided by the light's intensity.
@@ -161,7 +162,8 @@ fn finish(lights: usize, sample: &impl Fn(usize) -> Option<Sample>, floor: f32, 
         let l = dir64(s.dir);
         let is_lit = s.grey > floor;
         if is_lit {
-            let shade = geom::dot(n, l);
+            // Clamped as the model is: a lit light behind the normal explains nothing.
+            let shade = geom::dot(n, l).max(0.0);
             for (c, v) in num.iter_mut().enumerate() {
                 *v += f64::from(s.rgb[c]) * shade;
             }
