@@ -523,7 +523,8 @@ fn robust_tile<const FMA: bool>(
     let mut counts = [Z; BLOCKS];
     // Σ g over the base samples, from pass 2 (`None` where it took the projection).
     let mut gsums = [None; BLOCKS];
-    // Per block, the lanes with only one or two base samples ([`few_lit`]).
+    // Per block, the lanes with only one or two base samples, or with base samples in
+    // one plane (a singular fit) ([`few_lit`]).
     let mut few = [0u32; BLOCKS];
     for blk in 0..nb {
         if !live[blk].iter().any(|&v| v) {
@@ -542,8 +543,9 @@ fn robust_tile<const FMA: bool>(
             (lane_fit::solve(&a, &bv), cnt)
         };
         for l in 0..L {
+            let lacking = (cnt[l] < 2.5) | !fit.ok[l];
+            few[blk] |= u32::from(live[blk][l] & (cnt[l] >= 0.5) & lacking) << l;
             fit.ok[l] &= live[blk][l] & (cnt[l] >= 3.0);
-            few[blk] |= u32::from(live[blk][l] & (cnt[l] >= 0.5) & (cnt[l] < 2.5)) << l;
         }
         fits[blk] = fit;
         counts[blk] = cnt;
@@ -831,22 +833,8 @@ mod tests {
             })
             .collect();
         let (w, h) = (320, 192);
-        let (stack, lights) = synth::stack_lit_by(w, h, &dirs, 5).unwrap();
-        let rows = light_rows(&stack, &lights).unwrap();
         let truth = synth::normals(w, h);
-        let solve_with = |method| {
-            let pass = whole_image(&stack, &rows, method, None);
-            let mut reference = Rgbn::empty(w, h);
-            solve::run_reference(&pass, &mut reference);
-            let mut lanes = Rgbn::empty(w, h);
-            solve::run_lanes(&pass, &mut lanes, false);
-            (reference, lanes)
-        };
-        let (reference, lanes) = solve_with(Method::Robust);
-        let (_, ls) = solve_with(Method::Ls);
-        for i in 0..w * h {
-            assert_eq!(lanes.mask[i], reference.mask[i], "mask at {i}");
-        }
+        let Solved { reference, lanes, ls } = solve_lit_by(w, h, &dirs);
         let few: Vec<usize> = (0..w * h)
             .filter(|&i| reference.mask[i] && reference.inliers[i] <= 2)
             .collect();
@@ -876,6 +864,84 @@ mod tests {
             robust_err / n,
             ls_err / n
         );
+    }
+
+    /// Robust by the per-pixel reference and by the lanes, and ls, on a
+    /// [`synth::stack_lit_by`] stack.
+    struct Solved {
+        reference: Rgbn,
+        lanes: Rgbn,
+        ls: Rgbn,
+    }
+
+    /// [`Solved`] for `dirs`; the reference and the lanes refuse the same pixels.
+    fn solve_lit_by(w: usize, h: usize, dirs: &[geom::Vec3]) -> Solved {
+        let (stack, lights) = synth::stack_lit_by(w, h, dirs, 5).unwrap();
+        let rows = light_rows(&stack, &lights).unwrap();
+        let solve_with = |method| {
+            let pass = whole_image(&stack, &rows, method, None);
+            let mut reference = Rgbn::empty(w, h);
+            solve::run_reference(&pass, &mut reference);
+            let mut lanes = Rgbn::empty(w, h);
+            solve::run_lanes(&pass, &mut lanes, false);
+            (reference, lanes)
+        };
+        let (reference, lanes) = solve_with(Method::Robust);
+        let (_, ls) = solve_with(Method::Ls);
+        for i in 0..w * h {
+            assert_eq!(lanes.mask[i], reference.mask[i], "mask at {i}");
+        }
+        Solved { reference, lanes, ls }
+    }
+
+    /// Lights on three meridian arcs (azimuths 0°, 90° and 200°, elevations 15° to 75°)
+    /// and one at the pole: a dome's underside facing one arc sees only that arc's lights
+    /// and the pole, all in one plane through the point, so their fit is singular however
+    /// many they are. Such pixels are solved from their shadows too (before, refused),
+    /// nearer the truth than the baseline. On the flat ground in the domes' cast shadows
+    /// the same fit cannot put the hidden lights at grazing (its relative residual is
+    /// over 0.2), and those pixels are refused.
+    #[test]
+    fn pixels_whose_lit_lights_lie_in_one_plane_are_solved_from_their_shadows() {
+        let mut dirs: Vec<geom::Vec3> = Vec::new();
+        for az in [0.0f64, 90.0, 200.0] {
+            for el in [15.0f64, 30.0, 45.0, 60.0, 75.0] {
+                let (a, e) = (az.to_radians(), el.to_radians());
+                dirs.push([e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]);
+            }
+        }
+        dirs.push([0.0, 0.0, 1.0]);
+        let (w, h) = (320, 192);
+        let truth = synth::normals(w, h);
+        let Solved { reference, lanes, ls } = solve_lit_by(w, h, &dirs);
+        // Three or more inliers at the few-lit fit's confidence (at most 1/3).
+        let planar: Vec<usize> = (0..w * h)
+            .filter(|&i| reference.mask[i] && reference.inliers[i] >= 3 && reference.confidence[i] <= 1.0 / 3.0 + 1e-6)
+            .collect();
+        let (mut robust_err, mut ls_err) = (0.0, 0.0);
+        for &i in &planar {
+            assert!(truth[i][2] < 0.999, "a cast-shadowed ground pixel {i} was kept");
+            assert!(geom::angle_deg_f32(lanes.normal[i], reference.normal[i]) < 0.05);
+            robust_err += geom::angle_deg_f32(reference.normal[i], truth[i]);
+            ls_err += geom::angle_deg_f32(ls.normal[i], truth[i]);
+        }
+        let refused = (0..w * h).filter(|&i| !reference.mask[i]).count();
+        let n = planar.len() as f64;
+        // 96 pixels: 13.5° against ls's 20.4°; the 45 ground pixels refused (ls 45.0° there).
+        eprintln!(
+            "{} pixels: robust {:.2}°, ls {:.2}°; {refused} refused",
+            planar.len(),
+            robust_err / n,
+            ls_err / n
+        );
+        assert!(planar.len() > 50, "{} pixels with a lit set in one plane", planar.len());
+        assert!(
+            robust_err < 0.75 * ls_err,
+            "robust {} vs ls {}",
+            robust_err / n,
+            ls_err / n
+        );
+        assert!((20..100).contains(&refused), "{refused} refused");
     }
 
     fn lanes_match_on(w: usize, h: usize, k: usize) {

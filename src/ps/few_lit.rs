@@ -1,7 +1,11 @@
 //! Pixels that only one or two lights reach: the underside of an object under a dome
-//! that lights it from above, the rim of a sphere, the floor of a crevice.
+//! that lights it from above, the rim of a sphere, the floor of a crevice. And pixels
+//! whose lit lights all lie in one plane through the point (one meridian arc of a dome,
+//! the sweep of a hand-held flash, the pole with it): however many they are, they fix
+//! only the normal's two components in that plane.
 //!
-//! Lit samples alone cannot fix a normal when there are fewer than three. Until session
+//! Lit samples alone cannot fix a normal when there are fewer than three, or when they
+//! all lie in one plane. Until session
 //! 20 the robust solver refused such pixels, which left holes inside the object on real
 //! photographs: a band along the bottom of psmImages' rock (302 pixels), 95 on the horse,
 //! 37 on the grey sphere's rim. A shadowed sample still says something: the light does
@@ -17,19 +21,24 @@
 //!   until that set no longer changes.
 //!
 //! A pixel in a *cast* shadow breaks the premise: its normal faces the lights that the
-//! occluder hides, and the fit turns it away from them, so the few lit lights fall on it
-//! at grazing and the albedo that explains them comes out several times too bright (4.2×
-//! on the flat ground in the domes' shadows of the block tests, 79° from the truth). So
-//! [`refuse_implausible`] compares each such pixel's albedo with that of the pixels around
-//! it that three or more lights reach, and refuses it when it is more than
-//! [`ALBEDO_RATIO`] times brighter. On the domes' undersides, where the shadows are
-//! attached, the albedo comes out at or below the truth.
+//! occluder hides, and the fit turns it away from them. Two tests catch it:
+//!
+//! - With one or two lit lights the fit can do that, so the few lit lights fall on it at
+//!   grazing and the albedo that explains them comes out several times too bright (4.2×
+//!   on the flat ground in the domes' shadows of the block tests, 79° from the truth).
+//!   [`refuse_implausible`] compares each such pixel's albedo with that of the pixels
+//!   around it that this module did not solve, and refuses it when it is more than
+//!   [`ALBEDO_RATIO`] times brighter. On the domes' undersides, where the shadows are
+//!   attached, the albedo comes out at or below the truth.
+//! - With lit lights in one plane, hidden lights on both sides of it cannot all be put
+//!   at grazing, and the residual says so: the fit is refused at [`MAX_REL_RMS`].
 //!
 //! The DiLiGenT baseline (`ls`) instead weighs every shadowed sample as a full equation
 //! n·l = 0. On the grey sphere's 37 rim pixels the baseline is 31.7° from the exact
 //! normals and this fit is 14.25° (numpy prototype, reference lights). The answer is a
 //! best guess, and the confidence says so: its coverage factor is the lit count over six,
-//! so at most 1/3.
+//! counted as two at most (the lit samples fix two of the normal's three degrees of
+//! freedom at most here), so at most 1/3.
 
 use rayon::prelude::*;
 
@@ -49,6 +58,13 @@ pub const SHADOW_WEIGHT: f64 = 1e-4;
 /// A pixel of this module whose albedo is more than this many times the median of its
 /// well-lit neighbours' is taken for a cast shadow and refused.
 pub const ALBEDO_RATIO: f32 = 1.5;
+
+/// A fit whose residual over its lit and held samples is this fraction of its albedo or
+/// more is refused: its confidence would be 0. Where the lit lights lie in one plane, a
+/// *cast* shadow shows here: the hidden lights on both sides of that plane cannot all be
+/// put at grazing. On the three-arc block test those ground pixels sit at 0.2 or more
+/// and the domes' undersides at 0.002 or less.
+pub const MAX_REL_RMS: f64 = 0.2;
 
 /// The neighbourhood of [`refuse_implausible`]: a square this many pixels either side.
 const NEIGHBOURS_PX: usize = 4;
@@ -71,10 +87,12 @@ pub fn applies(lit: usize) -> bool {
     (1..3).contains(&lit)
 }
 
-/// Solve a pixel whose usable samples (clipped ones left out by the caller) are
+/// Solve a pixel whose lit samples do not fix its normal (fewer than three, or all in one
+/// plane) and whose usable samples (clipped ones left out by the caller) are
 /// `sample(0) ..`, lit when their grey is above `floor`. `None` from `sample(j)` skips
 /// light `j`. Refused (masked) when fewer than three samples are usable, when none is
-/// lit, or when the fit's normal leaves no lit light in front of it.
+/// lit, when the fit's normal leaves no lit light in front of it, or when its residual is
+/// [`MAX_REL_RMS`] of the albedo or more.
 pub fn solve(lights: usize, sample: impl Fn(usize) -> Option<Sample>, floor: f32) -> PixelResult {
     let (mut usable, mut lit) = (0usize, 0usize);
     for j in 0..lights {
@@ -179,13 +197,17 @@ fn finish(lights: usize, sample: &impl Fn(usize) -> Option<Sample>, floor: f32, 
         return PixelResult::masked();
     }
     let rel_rms = (res2 / counted.max(1) as f64).sqrt() / rho;
-    let coverage = lit as f64 / 6.0;
+    if rel_rms >= MAX_REL_RMS {
+        return PixelResult::masked();
+    }
+    let coverage = lit.min(2) as f64 / 6.0;
     PixelResult {
         normal: Some(n.map(|v| v as f32)),
         albedo: num.map(|v| (v / den).max(0.0) as f32),
-        confidence: ((1.0 - rel_rms / 0.2).clamp(0.0, 1.0) * coverage) as f32,
-        inliers: lit as u16,
+        confidence: ((1.0 - rel_rms / MAX_REL_RMS) * coverage) as f32,
+        inliers: lit.min(usize::from(u16::MAX)) as u16,
         iterations: 0,
+        few_lit: true,
     }
 }
 
@@ -194,42 +216,44 @@ fn grey(a: [f32; 3]) -> f32 {
     LUMA[0] * a[0] + LUMA[1] * a[1] + LUMA[2] * a[2]
 }
 
-/// Refuse (unmask) the pixels this module solved (fewer than three inliers) whose albedo
-/// is more than [`ALBEDO_RATIO`] times the median albedo of the solved pixels with three
-/// or more inliers within [`NEIGHBOURS_PX`]: a cast shadow, not an attached one. A pixel
-/// with no such neighbour is kept. Returns how many were refused.
-pub fn refuse_implausible(out: &mut Rgbn) -> usize {
+/// Refuse (unmask) the pixels this module solved (`solved`, image indices) whose albedo
+/// is more than [`ALBEDO_RATIO`] times the median albedo of the other solved pixels
+/// within [`NEIGHBOURS_PX`]: a cast shadow, not an attached one. A pixel with no such
+/// neighbour is kept. Returns how many were refused.
+pub fn refuse_implausible(out: &mut Rgbn, solved: &[usize]) -> usize {
+    if solved.is_empty() {
+        return 0;
+    }
     let (w, h) = (out.width, out.height);
-    let few = |i: usize| out.mask[i] && out.inliers[i] < 3;
+    let mut mine = vec![false; w * h];
+    for &i in solved {
+        mine[i] = true;
+    }
     let refused: Vec<usize> = {
-        let out = &*out;
-        (0..h)
-            .into_par_iter()
-            .flat_map_iter(|row| {
-                let mut around = Vec::new();
-                (0..w).filter_map(move |col| {
-                    let i = row * w + col;
-                    if !few(i) {
-                        return None;
-                    }
-                    around.clear();
-                    let rows = row.saturating_sub(NEIGHBOURS_PX)..(row + NEIGHBOURS_PX + 1).min(h);
-                    for r in rows {
-                        let cols = col.saturating_sub(NEIGHBOURS_PX)..(col + NEIGHBOURS_PX + 1).min(w);
-                        for j in cols.map(|c| r * w + c) {
-                            if out.mask[j] && out.inliers[j] >= 3 {
-                                around.push(grey(out.albedo[j]));
-                            }
+        let (out, mine) = (&*out, &mine);
+        solved
+            .par_iter()
+            .filter(|&&i| out.mask[i])
+            .map_init(Vec::new, |around, &i| {
+                let (row, col) = (i / w, i % w);
+                around.clear();
+                let rows = row.saturating_sub(NEIGHBOURS_PX)..(row + NEIGHBOURS_PX + 1).min(h);
+                for r in rows {
+                    let cols = col.saturating_sub(NEIGHBOURS_PX)..(col + NEIGHBOURS_PX + 1).min(w);
+                    for j in cols.map(|c| r * w + c) {
+                        if out.mask[j] && !mine[j] {
+                            around.push(grey(out.albedo[j]));
                         }
                     }
-                    if around.is_empty() {
-                        return None;
-                    }
-                    let mid = around.len() / 2;
-                    let (_, median, _) = around.select_nth_unstable_by(mid, f32::total_cmp);
-                    (grey(out.albedo[i]) > ALBEDO_RATIO * *median).then_some(i)
-                })
+                }
+                if around.is_empty() {
+                    return None;
+                }
+                let mid = around.len() / 2;
+                let (_, median, _) = around.select_nth_unstable_by(mid, f32::total_cmp);
+                (grey(out.albedo[i]) > ALBEDO_RATIO * *median).then_some(i)
             })
+            .flatten()
             .collect()
     };
     for &i in &refused {
@@ -261,9 +285,20 @@ mod tests {
             let ring = geom::add(geom::scale(u, a.cos()), geom::scale(v, a.sin()));
             geom::add(geom::scale(axis, c), geom::scale(ring, s))
         }));
+        samples(&dirs, normal, |_| false)
+    }
+
+    /// Lambertian samples of [`ALBEDO`] at `normal`, black where `hidden(light)` (a cast
+    /// shadow).
+    fn samples(dirs: &[Vec3], normal: Vec3, hidden: impl Fn(usize) -> bool) -> Vec<Sample> {
         dirs.iter()
-            .map(|&d| {
-                let shade = geom::dot(normal, d).max(0.0) as f32;
+            .enumerate()
+            .map(|(j, &d)| {
+                let shade = if hidden(j) {
+                    0.0
+                } else {
+                    geom::dot(normal, d).max(0.0) as f32
+                };
                 let rgb = ALBEDO.map(|a| a * shade);
                 Sample {
                     dir: d.map(|v| v as f32),
@@ -275,6 +310,48 @@ mod tests {
     }
 
     const ALBEDO: [f32; 3] = [0.6, 0.5, 0.4];
+
+    /// Five lights on each of three meridian arcs (azimuths 0°, 90°, 200°; elevations 15°
+    /// to 75°), then one at the pole.
+    fn three_arcs() -> Vec<Vec3> {
+        let mut dirs: Vec<Vec3> = Vec::new();
+        for az in [0.0f64, 90.0, 200.0] {
+            for el in [15.0f64, 30.0, 45.0, 60.0, 75.0] {
+                let (a, e) = (az.to_radians(), el.to_radians());
+                dirs.push([e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]);
+            }
+        }
+        dirs.push([0.0, 0.0, 1.0]);
+        dirs
+    }
+
+    /// A normal that sees the first arc and the pole (six lit lights, all in the x–z
+    /// plane) and faces away from the other two arcs: attached shadows, and the fit
+    /// settles near the truth. The flat ground with the other arcs hidden by an occluder
+    /// sees the same plane of lights: its shadows contradict one another (the residual is
+    /// over [`MAX_REL_RMS`]), and it is refused.
+    #[test]
+    fn lit_lights_in_one_plane_are_solved_from_attached_shadows_only() {
+        let dirs = three_arcs();
+        let f = floor();
+        let attached = geom::normalize([1.0, -0.5, 0.1]).unwrap();
+        let s = samples(&dirs, attached, |_| false);
+        let lit: Vec<usize> = (0..s.len()).filter(|&j| s[j].grey > f).collect();
+        assert_eq!(lit, [0, 1, 2, 3, 4, 15]);
+        let r = solve(s.len(), |j| Some(s[j]), f);
+        let got = r.normal.expect("solved").map(f64::from);
+        let err = geom::angle_deg(got, attached);
+        // 6.1°: the tie-break leans the normal towards the hidden arcs.
+        assert!(err < 10.0, "{err}° from the truth");
+        assert_eq!(r.inliers, 6);
+        assert!(
+            r.confidence > 0.3 && r.confidence <= 1.0 / 3.0 + 1e-6,
+            "{}",
+            r.confidence
+        );
+        let cast = samples(&dirs, [0.0, 0.0, 1.0], |j| (5..15).contains(&j));
+        assert!(solve(cast.len(), |j| Some(cast[j]), f).normal.is_none());
+    }
 
     /// The shadow floor of [`super::super::pixel`]: 5% of the grey albedo.
     fn floor() -> f32 {
@@ -338,7 +415,8 @@ mod tests {
 
     /// A 9×9 patch of well-lit pixels of albedo 0.5 around two pixels of this module: one
     /// at 0.6 (kept), one at 0.9, beyond 1.5× (refused); and one with no well-lit
-    /// neighbour (kept).
+    /// neighbour (kept). The list names this module's pixels, not their inlier count: the
+    /// refused one has four (a lit set in one plane), and a well-lit neighbour has two.
     #[test]
     fn only_the_implausibly_bright_are_refused() {
         let mut r = Rgbn::empty(30, 9);
@@ -360,7 +438,9 @@ mod tests {
         few(&mut r, kept, 0.6);
         few(&mut r, refused, 0.9);
         few(&mut r, alone, 5.0);
-        assert_eq!(refuse_implausible(&mut r), 1);
+        r.inliers[refused] = 4;
+        r.inliers[3 * 30 + 14] = 2;
+        assert_eq!(refuse_implausible(&mut r, &[kept, refused, alone]), 1);
         assert!(r.mask[kept] && r.mask[alone]);
         assert!(!r.mask[refused]);
         assert_eq!((r.inliers[refused], r.confidence[refused]), (0, 0.0));

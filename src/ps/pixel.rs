@@ -103,6 +103,9 @@ pub struct PixelResult {
     pub inliers: u16,
     /// IRLS iterations run (0: the least-squares fit was already clean).
     pub iterations: u8,
+    /// Solved by [`few_lit`]: its albedo is checked against its neighbours' afterwards
+    /// ([`few_lit::refuse_implausible`]).
+    pub few_lit: bool,
 }
 
 impl PixelResult {
@@ -113,6 +116,7 @@ impl PixelResult {
             confidence: 0.0,
             inliers: 0,
             iterations: 0,
+            few_lit: false,
         }
     }
 }
@@ -141,6 +145,7 @@ fn finish(px: &PixelIn<'_>, g: &[f32], w: &[f32], b: Vec3, iterations: u8) -> Pi
         confidence,
         inliers: f.inliers.min(u16::MAX as usize) as u16,
         iterations,
+        few_lit: false,
     }
 }
 
@@ -182,7 +187,8 @@ fn count_positive(w: &[f32]) -> usize {
 enum Prepared {
     /// The least-squares fit over the base samples.
     Fit(Vec3),
-    /// One or two base samples: the pixel is [`few_lit`]'s, with this shadow floor.
+    /// One or two base samples, or base samples whose lights lie in one plane (their
+    /// fit is singular): the pixel is [`few_lit`]'s, with this shadow floor.
     FewLit(f32),
     /// Fewer than three usable samples, or (without a mask) background.
     Refused,
@@ -231,7 +237,7 @@ fn prepare(px: &PixelIn<'_>, pinv: Option<Dirs<'_>>, keep_dark: bool, s: &mut Sc
     }
     match weighted_fit(px, g, base) {
         Some(b) => Prepared::Fit(b),
-        None => Prepared::Refused,
+        None => Prepared::FewLit(floor),
     }
 }
 

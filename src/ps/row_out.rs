@@ -31,6 +31,26 @@ impl std::ops::Add for PassCounts {
     }
 }
 
+/// What a pass's rows leave for the whole-image steps after them.
+#[derive(Debug, Default)]
+pub struct RowsDone {
+    pub counts: PassCounts,
+    /// Image indices of the pixels [`super::few_lit`] solved.
+    pub few_lit: Vec<usize>,
+}
+
+impl RowsDone {
+    /// Two runs of rows as one (a `reduce` step).
+    pub fn merge(mut self, mut o: Self) -> Self {
+        self.counts = self.counts + o.counts;
+        if self.few_lit.len() < o.few_lit.len() {
+            std::mem::swap(&mut self.few_lit, &mut o.few_lit);
+        }
+        self.few_lit.append(&mut o.few_lit);
+        self
+    }
+}
+
 /// One output row's slices (indexed by column) and the counts of what was stored.
 /// A refused pixel is not stored: the row keeps the empty image's masked pixel.
 #[derive(Debug)]
@@ -41,13 +61,46 @@ pub struct RowOut<'a> {
     pub conf: &'a mut [f32],
     pub inl: &'a mut [u16],
     pub counts: PassCounts,
+    /// The columns of the pixels [`super::few_lit`] solved, for
+    /// [`super::few_lit::refuse_implausible`] once the whole image is in.
+    pub few_lit: Vec<usize>,
 }
 
-impl RowOut<'_> {
+impl<'a> RowOut<'a> {
+    /// The row's slices, nothing stored yet.
+    pub fn new(
+        normal: &'a mut [[f32; 3]],
+        albedo: &'a mut [[f32; 3]],
+        mask: &'a mut [bool],
+        conf: &'a mut [f32],
+        inl: &'a mut [u16],
+    ) -> Self {
+        Self {
+            normal,
+            albedo,
+            mask,
+            conf,
+            inl,
+            counts: PassCounts::default(),
+            few_lit: Vec::new(),
+        }
+    }
+
+    /// The row's counts and few-lit pixels, the row starting at image index `i0`.
+    pub fn done(self, i0: usize) -> RowsDone {
+        RowsDone {
+            counts: self.counts,
+            few_lit: self.few_lit.into_iter().map(|c| i0 + c).collect(),
+        }
+    }
+
     #[inline(always)]
     pub fn put(&mut self, col: usize, r: &PixelResult) {
         let Some(nv) = r.normal else { return };
         self.put_solved(col, nv, r.albedo, r.confidence, r.inliers, r.iterations);
+        if r.few_lit {
+            self.few_lit.push(col);
+        }
     }
 
     /// The pixels `l < lanes` of a block (starting at column `col`) where bit `l` of
@@ -217,14 +270,7 @@ mod tests {
         }
 
         fn row(&mut self) -> RowOut<'_> {
-            RowOut {
-                normal: &mut self.0,
-                albedo: &mut self.1,
-                mask: &mut self.2,
-                conf: &mut self.3,
-                inl: &mut self.4,
-                counts: PassCounts::default(),
-            }
+            RowOut::new(&mut self.0, &mut self.1, &mut self.2, &mut self.3, &mut self.4)
         }
     }
 
@@ -239,6 +285,7 @@ mod tests {
             confidence: 0.9,
             inliers: 12,
             iterations: 2,
+            few_lit: false,
         };
         row.put(1, &solved);
         let counts = row.counts;

@@ -10,7 +10,7 @@ use super::gather_lanes::GatherLights;
 use super::lights::{DirSoa, LightRows};
 use super::ls_lanes::LsLights;
 use super::pixel::{self, PixelResult, Scratch};
-use super::row_out::RowOut;
+use super::row_out::{RowOut, RowsDone};
 use super::tile::{NearGeometry, Tile};
 use super::Method;
 use crate::geom::{self, Vec3};
@@ -92,7 +92,7 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
         Method::Ls => Op::Ls,
         Method::Robust => Op::Robust,
     };
-    let mut counts = out
+    let done = out
         .normal
         .par_chunks_mut(w)
         .zip(out.albedo.par_chunks_mut(w))
@@ -118,14 +118,7 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                         *v = *v && !pass.excluded(col, row);
                     }
                 }
-                let mut out = RowOut {
-                    normal,
-                    albedo,
-                    mask,
-                    conf,
-                    inl,
-                    counts: PassCounts::default(),
-                };
+                let mut out = RowOut::new(normal, albedo, mask, conf, inl);
                 if job.ls.is_some() {
                     block::dispatch(
                         Op::LsOnePass,
@@ -148,12 +141,13 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                     }
                     block::dispatch(op, portable, &job, tile, row * w + c0, n, wt, c0, planes, &mut out);
                 }
-                out.counts
+                out.done(row * w)
             },
         )
-        .reduce(PassCounts::default, std::ops::Add::add);
+        .reduce(RowsDone::default, RowsDone::merge);
+    let mut counts = done.counts;
     if pass.method == Method::Robust {
-        counts.solved -= super::few_lit::refuse_implausible(out);
+        counts.solved -= super::few_lit::refuse_implausible(out, &done.few_lit);
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
         counts.repaired += super::repair::repair_twice(pass, out);
     }
@@ -176,7 +170,7 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
         Some(pass.rows.soa.view())
     };
     let keep_dark = pass.mask.is_some();
-    let mut counts = out
+    let done = out
         .normal
         .par_chunks_mut(w)
         .zip(out.albedo.par_chunks_mut(w))
@@ -187,7 +181,7 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
         .map_init(
             || (Tile::new(k), Scratch::new(pass.rows.padded())),
             |(tile, scratch), (row, ((((normal, albedo), mask), conf), inl))| {
-                let mut counts = PassCounts::default();
+                let mut out = RowOut::new(normal, albedo, mask, conf, inl);
                 for c0 in (0..w).step_by(TILE_PX) {
                     let n = TILE_PX.min(w - c0);
                     let i0 = row * w + c0;
@@ -212,24 +206,16 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
                             Method::Ls => pixel::solve_ls(&px, pv, scratch),
                             Method::Robust => pixel::solve_robust(&px, pv, keep_dark, scratch),
                         };
-                        let mut out = RowOut {
-                            normal: &mut *normal,
-                            albedo: &mut *albedo,
-                            mask: &mut *mask,
-                            conf: &mut *conf,
-                            inl: &mut *inl,
-                            counts,
-                        };
                         out.put(c0 + p, &r);
-                        counts = out.counts;
                     }
                 }
-                counts
+                out.done(row * w)
             },
         )
-        .reduce(PassCounts::default, std::ops::Add::add);
+        .reduce(RowsDone::default, RowsDone::merge);
+    let mut counts = done.counts;
     if pass.method == Method::Robust {
-        counts.solved -= super::few_lit::refuse_implausible(out);
+        counts.solved -= super::few_lit::refuse_implausible(out, &done.few_lit);
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
         for _ in 0..2 {
             counts.repaired += super::repair::repair(pass, out);

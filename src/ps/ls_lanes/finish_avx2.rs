@@ -211,7 +211,7 @@ mod tests {
     use super::super::super::{light_rows, synth};
     use super::super::{finish, sums, LsLights, Sums};
     use super::finish_avx2;
-    use crate::ps::row_out::{PassCounts, RowOut};
+    use crate::ps::row_out::RowOut;
     use crate::stack::Stack;
 
     type Px = ([f32; 3], [f32; 3], f32, bool);
@@ -233,14 +233,7 @@ mod tests {
                 .collect();
             let (mut n, mut a, mut m) = (vec![[0.0; 3]; w], vec![[0.0; 3]; w], vec![false; w]);
             let (mut c, mut i) = (vec![0.0; w], vec![0u16; w]);
-            let mut out = RowOut {
-                normal: &mut n,
-                albedo: &mut a,
-                mask: &mut m,
-                conf: &mut c,
-                inl: &mut i,
-                counts: PassCounts::default(),
-            };
+            let mut out = RowOut::new(&mut n, &mut a, &mut m, &mut c, &mut i);
             for p0 in (0..w).step_by(8) {
                 let s = sums::<true>(&srcs, &ll.consts, p0, 8);
                 f(&srcs, p0, &s, &mut out);
