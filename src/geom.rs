@@ -53,6 +53,26 @@ pub fn angle_deg_f32(a: [f32; 3], b: [f32; 3]) -> f64 {
     )
 }
 
+/// How far the directions behind the normal equations `a` = Σ w·l·lᵀ (packed: xx, xy,
+/// xz, yy, yz, zz) leave their best plane: det / (trace · Σ principal 2×2 minors), which
+/// for eigenvalues λ1 ≥ λ2 ≥ λ3 is close to λ3 / (λ1 + λ2). 0 for directions in one
+/// plane through the origin, 1/9 for directions spread evenly over the sphere, sin²θ/4
+/// for a narrow cone of half-angle θ. Scale-free, so the same test holds for any light
+/// count and albedo.
+pub fn off_plane(a: [f64; 6]) -> f64 {
+    let [xx, xy, xz, yy, yz, zz] = a;
+    let c0 = yy * zz - yz * yz;
+    let c3 = xx * zz - xz * xz;
+    let c5 = xx * yy - xy * xy;
+    let det = xx * c0 + xy * (xz * yz - xy * zz) + xz * (xy * yz - xz * yy);
+    let scale = (xx + yy + zz) * (c0 + c3 + c5);
+    if scale > 0.0 && det.is_finite() {
+        (det / scale).max(0.0)
+    } else {
+        0.0
+    }
+}
+
 /// Solve the symmetric 3x3 system `a x = b`; `None` when it is (nearly) singular.
 pub fn solve3(a: [[f64; 3]; 3], b: Vec3) -> Option<Vec3> {
     let det = a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
@@ -103,6 +123,51 @@ fn invert3_with_det(a: [[f64; 3]; 3], det: f64) -> [[f64; 3]; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Σ l·lᵀ over `dirs`, packed as [`off_plane`] takes it.
+    fn packed(dirs: &[Vec3]) -> [f64; 6] {
+        let mut a = [0.0; 6];
+        for l in dirs {
+            for (v, (i, j)) in a.iter_mut().zip([(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]) {
+                *v += l[i] * l[j];
+            }
+        }
+        a
+    }
+
+    /// 0 in one plane, 1/9 for the three axes, about sin²θ/4 for a ring of half-angle θ,
+    /// whatever the scale; and between, growing as the lights leave the plane.
+    #[test]
+    fn off_plane_measures_the_lights_spread_out_of_their_plane() {
+        let arc: Vec<Vec3> = (0..6)
+            .map(|i| normalize([1.0, i as f64 - 2.0, 0.5 * i as f64]).unwrap())
+            .collect();
+        let in_plane = off_plane(packed(&arc));
+        assert!(in_plane.abs() < 1e-12, "{in_plane}");
+        let axes = packed(&[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]);
+        assert!((off_plane(axes) - 1.0 / 9.0).abs() < 1e-12);
+        assert!((off_plane(axes.map(|v| 40.0 * v)) - 1.0 / 9.0).abs() < 1e-12);
+        for deg in [2.0f64, 10.0] {
+            let t = deg.to_radians();
+            let ring: Vec<Vec3> = (0..12)
+                .map(|i| {
+                    let a = f64::from(i) * std::f64::consts::TAU / 12.0;
+                    [t.sin() * a.cos(), t.sin() * a.sin(), t.cos()]
+                })
+                .collect();
+            let want = t.sin().powi(2) / 4.0;
+            let got = off_plane(packed(&ring));
+            assert!((got / want - 1.0).abs() < 0.05, "{deg}°: {got} vs {want}");
+        }
+        let mut last = 0.0;
+        for lift in [1e-3, 1e-2, 1e-1] {
+            let mut lifted = arc.clone();
+            lifted[3] = normalize(add(lifted[3], [0.0, 0.0, lift])).unwrap();
+            let v = off_plane(packed(&lifted));
+            assert!(v > last, "{lift}: {v} after {last}");
+            last = v;
+        }
+    }
 
     #[test]
     fn angle_is_exact_at_extremes() {

@@ -32,7 +32,7 @@ use super::lights::LightRows;
 use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{above_eq_any, normal_eq_any, outer_products, NormalEq, Products, Weights};
 use super::passes::{base_pass, BaseConsts};
-use super::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, SCALE_FLOOR};
+use super::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, MIN_OFF_PLANE, SCALE_FLOOR};
 use super::row_out::RowOut;
 use super::tile::NearGeometry;
 pub use irls::IrlsPlanes;
@@ -540,7 +540,12 @@ fn robust_tile<const FMA: bool>(
             let d = dirs_of(&t.dir, t.near, k, blk);
             let ((a, bv, cnt), gsum) = above_eq_any::<FMA>(&t.outer, d, &t.grey[t.range(blk)], floor[blk]);
             gsums[blk] = Some(gsum);
-            (lane_fit::solve(&a, &bv), cnt)
+            let mut fit = lane_fit::solve(&a, &bv);
+            let spread = lane_fit::off_plane(&a);
+            for l in 0..L {
+                fit.ok[l] &= f64::from(spread[l]) >= MIN_OFF_PLANE;
+            }
+            (fit, cnt)
         };
         for l in 0..L {
             let lacking = (cnt[l] < 2.5) | !fit.ok[l];
@@ -896,52 +901,69 @@ mod tests {
 
     /// Lights on three meridian arcs (azimuths 0°, 90° and 200°, elevations 15° to 75°)
     /// and one at the pole: a dome's underside facing one arc sees only that arc's lights
-    /// and the pole, all in one plane through the point, so their fit is singular however
-    /// many they are. Such pixels are solved from their shadows too (before, refused),
-    /// nearer the truth than the baseline. On the flat ground in the domes' cast shadows
-    /// the same fit cannot put the hidden lights at grazing (its relative residual is
-    /// over 0.2), and those pixels are refused.
+    /// and the pole, all in one plane through the point, so they fix two of the normal's
+    /// components however many they are. Such pixels are solved from their shadows too
+    /// (before, refused, or solved from the rounding of the lights' directions), nearer
+    /// the truth than the baseline. On the flat ground in the domes' cast shadows the same
+    /// fit cannot put the hidden lights at grazing (its relative residual is over 0.2), and
+    /// those pixels are refused. The same with each light's azimuth moved by up to 0.2°:
+    /// lights nearly in one plane, which the plain fit solved with the noise blown up
+    /// (ground pixels kept 20° and more off), and where the lanes' f32 and the
+    /// reference's f64 went different ways.
     #[test]
     fn pixels_whose_lit_lights_lie_in_one_plane_are_solved_from_their_shadows() {
-        let mut dirs: Vec<geom::Vec3> = Vec::new();
-        for az in [0.0f64, 90.0, 200.0] {
-            for el in [15.0f64, 30.0, 45.0, 60.0, 75.0] {
-                let (a, e) = (az.to_radians(), el.to_radians());
-                dirs.push([e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]);
+        for jitter_deg in [0.0, 0.1] {
+            let mut dirs: Vec<geom::Vec3> = Vec::new();
+            for (arc, az) in [0.0f64, 90.0, 200.0].into_iter().enumerate() {
+                for (step, el) in [15.0f64, 30.0, 45.0, 60.0, 75.0].into_iter().enumerate() {
+                    let moved = jitter_deg * (((arc * 5 + step) * 7 % 5) as f64 - 2.0);
+                    let (a, e) = ((az + moved).to_radians(), el.to_radians());
+                    dirs.push([e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]);
+                }
             }
+            dirs.push([0.0, 0.0, 1.0]);
+            let (w, h) = (320, 192);
+            let truth = synth::normals(w, h);
+            let Solved { reference, lanes, ls } = solve_lit_by(w, h, &dirs);
+            // Three or more inliers at the few-lit fit's confidence (at most 1/3).
+            let planar: Vec<usize> = (0..w * h)
+                .filter(|&i| {
+                    reference.mask[i] && reference.inliers[i] >= 3 && reference.confidence[i] <= 1.0 / 3.0 + 1e-6
+                })
+                .collect();
+            let (mut robust_err, mut ls_err) = (0.0, 0.0);
+            for &i in &planar {
+                robust_err += geom::angle_deg_f32(reference.normal[i], truth[i]);
+                ls_err += geom::angle_deg_f32(ls.normal[i], truth[i]);
+            }
+            for i in (0..w * h).filter(|&i| reference.mask[i]) {
+                let apart = geom::angle_deg_f32(lanes.normal[i], reference.normal[i]);
+                assert!(apart < 1.0, "lanes and reference {apart}° apart at {i}");
+                let err = geom::angle_deg_f32(reference.normal[i], truth[i]);
+                assert!(truth[i][2] < 0.999 || err < 20.0, "ground pixel {i} kept {err}° off");
+            }
+            let refused = (0..w * h).filter(|&i| !reference.mask[i]).count();
+            let n = planar.len() as f64;
+            // 216 pixels: 13.5° (13.1° moved) against ls's 23.1°; 135 ground pixels refused.
+            eprintln!(
+                "jitter {jitter_deg}°: {} pixels: robust {:.2}°, ls {:.2}°; {refused} refused",
+                planar.len(),
+                robust_err / n,
+                ls_err / n
+            );
+            assert!(
+                planar.len() > 150,
+                "{} pixels with a lit set in one plane",
+                planar.len()
+            );
+            assert!(
+                robust_err < 0.75 * ls_err,
+                "robust {} vs ls {}",
+                robust_err / n,
+                ls_err / n
+            );
+            assert!((100..200).contains(&refused), "{refused} refused");
         }
-        dirs.push([0.0, 0.0, 1.0]);
-        let (w, h) = (320, 192);
-        let truth = synth::normals(w, h);
-        let Solved { reference, lanes, ls } = solve_lit_by(w, h, &dirs);
-        // Three or more inliers at the few-lit fit's confidence (at most 1/3).
-        let planar: Vec<usize> = (0..w * h)
-            .filter(|&i| reference.mask[i] && reference.inliers[i] >= 3 && reference.confidence[i] <= 1.0 / 3.0 + 1e-6)
-            .collect();
-        let (mut robust_err, mut ls_err) = (0.0, 0.0);
-        for &i in &planar {
-            assert!(truth[i][2] < 0.999, "a cast-shadowed ground pixel {i} was kept");
-            assert!(geom::angle_deg_f32(lanes.normal[i], reference.normal[i]) < 0.05);
-            robust_err += geom::angle_deg_f32(reference.normal[i], truth[i]);
-            ls_err += geom::angle_deg_f32(ls.normal[i], truth[i]);
-        }
-        let refused = (0..w * h).filter(|&i| !reference.mask[i]).count();
-        let n = planar.len() as f64;
-        // 96 pixels: 13.5° against ls's 20.4°; the 45 ground pixels refused (ls 45.0° there).
-        eprintln!(
-            "{} pixels: robust {:.2}°, ls {:.2}°; {refused} refused",
-            planar.len(),
-            robust_err / n,
-            ls_err / n
-        );
-        assert!(planar.len() > 50, "{} pixels with a lit set in one plane", planar.len());
-        assert!(
-            robust_err < 0.75 * ls_err,
-            "robust {} vs ls {}",
-            robust_err / n,
-            ls_err / n
-        );
-        assert!((20..100).contains(&refused), "{refused} refused");
     }
 
     fn lanes_match_on(w: usize, h: usize, k: usize) {

@@ -124,6 +124,24 @@ impl Unit {
     }
 }
 
+/// [`crate::geom::off_plane`] lane by lane, in f32: its error is the cofactors' rounding,
+/// a few 1e-7 of the ratio's scale, far below the thresholds it is compared with.
+#[inline(always)]
+pub fn off_plane(a: &[V; 6]) -> V {
+    let [xx, xy, xz, yy, yz, zz] = a;
+    let mut out = Z;
+    for l in 0..L {
+        let c0 = yy[l] * zz[l] - yz[l] * yz[l];
+        let c3 = xx[l] * zz[l] - xz[l] * xz[l];
+        let c5 = xx[l] * yy[l] - xy[l] * xy[l];
+        let det = xx[l] * c0 + xy[l] * (xz[l] * yz[l] - xy[l] * zz[l]) + xz[l] * (xy[l] * yz[l] - xz[l] * yy[l]);
+        let scale = (xx[l] + yy[l] + zz[l]) * (c0 + c3 + c5);
+        let r = det / scale;
+        out[l] = if scale > 0.0 && r.is_finite() { r.max(0.0) } else { 0.0 };
+    }
+    out
+}
+
 /// Every lane's solve of the packed symmetric normal equations `a` (xx, xy, xz, yy, yz,
 /// zz) against `b`, with [`crate::geom::solve3`]'s singularity test.
 ///
@@ -189,6 +207,16 @@ mod tests {
             .map(|(i, j)| std::array::from_fn(|l| mats[l][i][j] as f32));
         let b: [V; 3] = [0, 1, 2].map(|i| std::array::from_fn(|l| rhs[l][i] as f32));
         let fit = solve(&a, &b);
+        let spread = off_plane(&a);
+        for l in 0..L {
+            let packed: [f64; 6] = std::array::from_fn(|k| f64::from(a[k][l]));
+            let want = geom::off_plane(packed);
+            assert!(
+                (f64::from(spread[l]) - want).abs() < 1e-6,
+                "lane {l}: {} vs {want}",
+                spread[l]
+            );
+        }
         let unit = fit.unit();
         for l in 0..L {
             let m = mats[l].map(|r| r.map(|v| f64::from(v as f32)));

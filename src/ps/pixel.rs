@@ -54,6 +54,10 @@ pub const CLEAN_MAX_SIGMA: f32 = 2.0;
 /// wrongly dropped one flips the normal, and neighbouring pixels flip differently
 /// (speckle). Below it the reweighting is plain symmetric Tukey from the full fit.
 pub const MIN_REDUNDANT: usize = 16;
+/// Base samples whose lights leave their best plane by less than this
+/// ([`geom::off_plane`]) fix only two of the normal's components: the pixel goes to
+/// [`few_lit`], which takes the third from the shadowed samples.
+pub const MIN_OFF_PLANE: f64 = 1e-5;
 /// Without an explicit mask, pixels darker than this albedo are background.
 pub const DARK_ALBEDO: f64 = 0.004;
 
@@ -235,7 +239,11 @@ fn prepare(px: &PixelIn<'_>, pinv: Option<Dirs<'_>>, keep_dark: bool, s: &mut Sc
     if lit < 3 {
         return Prepared::Refused;
     }
-    match weighted_fit(px, g, base) {
+    let (a, bv) = kernel::normal_equations(px.dirs, g, base);
+    if geom::off_plane(a) < MIN_OFF_PLANE {
+        return Prepared::FewLit(floor);
+    }
+    match kernel::solve_packed(a, bv) {
         Some(b) => Prepared::Fit(b),
         None => Prepared::FewLit(floor),
     }
