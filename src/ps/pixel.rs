@@ -16,8 +16,9 @@
 //!    lights within 45° of the mirror direction are cut at 2σ instead of 4.685σ: that is
 //!    where a specular lobe lands, and its broad tail is otherwise absorbed as a tilt.
 //!
-//! A pixel with only one or two samples above the shadow floor goes to [`few_lit`], which
-//! also uses what its shadowed samples say.
+//! A pixel with only one or two samples above the shadow floor, or with base samples whose
+//! lights lie in one plane ([`MIN_OFF_PLANE`]), goes to [`few_lit`], which also uses what
+//! its shadowed samples say.
 
 use super::few_lit;
 use super::kernel;
