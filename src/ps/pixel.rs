@@ -192,8 +192,8 @@ fn count_positive(w: &[f32]) -> usize {
 enum Prepared {
     /// The least-squares fit over the base samples.
     Fit(Vec3),
-    /// One or two base samples, or base samples whose lights lie in one plane (their
-    /// fit is singular): the pixel is [`few_lit`]'s, with this shadow floor.
+    /// One or two base samples, or base samples whose lights lie in one plane, or nearly
+    /// ([`MIN_OFF_PLANE`]): the pixel is [`few_lit`]'s, with this shadow floor.
     FewLit(f32),
     /// Fewer than three usable samples, or (without a mask) background.
     Refused,
