@@ -540,8 +540,7 @@ fn robust_tile<const FMA: bool>(
             let d = dirs_of(&t.dir, t.near, k, blk);
             let ((a, bv, cnt), gsum) = above_eq_any::<FMA>(&t.outer, d, &t.grey[t.range(blk)], floor[blk]);
             gsums[blk] = Some(gsum);
-            let mut fit = lane_fit::solve(&a, &bv);
-            let spread = lane_fit::off_plane(&a);
+            let (mut fit, spread) = lane_fit::solve_with_spread(&a, &bv);
             for l in 0..L {
                 fit.ok[l] &= f64::from(spread[l]) >= MIN_OFF_PLANE;
             }

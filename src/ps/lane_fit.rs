@@ -124,24 +124,6 @@ impl Unit {
     }
 }
 
-/// [`crate::geom::off_plane`] lane by lane, in f32: its error is the cofactors' rounding,
-/// a few 1e-7 of the ratio's scale, far below the thresholds it is compared with.
-#[inline(always)]
-pub fn off_plane(a: &[V; 6]) -> V {
-    let [xx, xy, xz, yy, yz, zz] = a;
-    let mut out = Z;
-    for l in 0..L {
-        let c0 = yy[l] * zz[l] - yz[l] * yz[l];
-        let c3 = xx[l] * zz[l] - xz[l] * xz[l];
-        let c5 = xx[l] * yy[l] - xy[l] * xy[l];
-        let det = xx[l] * c0 + xy[l] * (xz[l] * yz[l] - xy[l] * zz[l]) + xz[l] * (xy[l] * yz[l] - xz[l] * yy[l]);
-        let scale = (xx[l] + yy[l] + zz[l]) * (c0 + c3 + c5);
-        let r = det / scale;
-        out[l] = if scale > 0.0 && r.is_finite() { r.max(0.0) } else { 0.0 };
-    }
-    out
-}
-
 /// Every lane's solve of the packed symmetric normal equations `a` (xx, xy, xz, yy, yz,
 /// zz) against `b`, with [`crate::geom::solve3`]'s singularity test.
 ///
@@ -153,10 +135,19 @@ pub fn off_plane(a: &[V; 6]) -> V {
 /// lights hardly leave a plane, and the f32 cofactors have no digits left.
 #[inline(always)]
 pub fn solve(a: &[V; 6], b: &[V; 3]) -> Fit {
+    solve_with_spread(a, b).0
+}
+
+/// [`solve`], and [`crate::geom::off_plane`] of `a` lane by lane from the same cofactors.
+/// In f32 its error is their rounding, a few 1e-7, far below the thresholds it is
+/// compared with.
+#[inline(always)]
+pub fn solve_with_spread(a: &[V; 6], b: &[V; 3]) -> (Fit, V) {
     let [xx, xy, xz, yy, yz, zz] = a;
     let [bx, by, bz] = b;
     let mut x = [Z; 3];
     let mut ok = [false; L];
+    let mut spread = Z;
     for l in 0..L {
         // Cofactors of the symmetric matrix.
         let c0 = yy[l] * zz[l] - yz[l] * yz[l];
@@ -173,10 +164,13 @@ pub fn solve(a: &[V; 6], b: &[V; 3]) -> Fit {
         x[1][l] = (c1 * bx[l] + c3 * by[l] + c4 * bz[l]) * id;
         x[2][l] = (c2 * bx[l] + c4 * by[l] + c5 * bz[l]) * id;
         ok[l] = good;
+        let scale = s * (c0 + c3 + c5);
+        let r = det / scale;
+        spread[l] = if scale > 0.0 && r.is_finite() { r.max(0.0) } else { 0.0 };
     }
     let mut out = Fit::from_f32(&x);
     out.ok = ok;
-    out
+    (out, spread)
 }
 
 #[cfg(test)]
@@ -206,8 +200,7 @@ mod tests {
         let a: [V; 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
             .map(|(i, j)| std::array::from_fn(|l| mats[l][i][j] as f32));
         let b: [V; 3] = [0, 1, 2].map(|i| std::array::from_fn(|l| rhs[l][i] as f32));
-        let fit = solve(&a, &b);
-        let spread = off_plane(&a);
+        let (fit, spread) = solve_with_spread(&a, &b);
         for l in 0..L {
             let packed: [f64; 6] = std::array::from_fn(|k| f64::from(a[k][l]));
             let want = geom::off_plane(packed);
