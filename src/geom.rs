@@ -120,6 +120,14 @@ fn invert3_with_det(a: [[f64; 3]; 3], det: f64) -> [[f64; 3]; 3] {
     ]
 }
 
+/// A sphere's image circle, in pixel coordinates (col, row of the centre; radius in px).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Circle {
+    pub x: f64,
+    pub y: f64,
+    pub r: f64,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,7 +9,7 @@
 //!
 //! * [`stack`] holds frames at their native bit depth ([`stack::Stack`]), the session
 //!   directory layout, and the importers for RTI `.lp` and DiLiGenT folders.
-//! * [`calib`] finds the mirror and white spheres and turns them into [`calib::Lights`].
+//! * [`calib`] finds the mirror and white spheres and turns them into [`stack::Lights`].
 //! * [`ps`] solves photometric stereo into an [`rgbn::Rgbn`] image.
 //! * [`render`] draws illustrations from an [`rgbn::Rgbn`].
 //! * [`camera`] and [`dome`] are the device traits; [`sim`] is the simulated station.

@@ -7,7 +7,8 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::calib::{self, overlay, CalibOptions, Calibration, Lights};
+use crate::calib::{self, overlay, CalibOptions, Calibration};
+use crate::stack::Lights;
 use crate::ps::{self, SolveOptions, SolveStats};
 use crate::render::{self, RenderOptions};
 use crate::rgbn::{exr_io, png_out, Rgbn};

@@ -6,7 +6,7 @@ use rgbn::calib::{self, CalibOptions, Calibration, SphereSpec};
 use rgbn::geom;
 use rgbn::sim::truth::{self, Truth};
 use rgbn::sim::{eval, frames, Degrade, LightRig, Projection, SceneKind, SimConfig, SimExtras, SimWorld};
-use rgbn::stack::Stack;
+use rgbn::stack::{self, Stack};
 
 fn calib_scene() -> SimConfig {
     SimConfig {
@@ -361,7 +361,7 @@ fn white_sphere_alone_gives_directions_from_its_fit() {
         ..Default::default()
     };
     let cal = calib::calibrate(&stack, &opts).unwrap();
-    assert!(cal.lights.lights.iter().all(|l| l.source == calib::LightSource::White));
+    assert!(cal.lights.lights.iter().all(|l| l.source == stack::LightSource::White));
     let e = eval::light_error(&cal.lights, &t.lights);
     eprintln!(
         "white only: direction mean {:.3}° max {:.3}°",

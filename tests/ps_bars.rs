@@ -5,7 +5,7 @@
 
 mod common;
 
-use rgbn::calib::Lights;
+use rgbn::stack::Lights;
 use rgbn::geom;
 use rgbn::ps::{self, edge_eval, edges, Method, NearMode, SolveOptions};
 use rgbn::rgbn::Rgbn;

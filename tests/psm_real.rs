@@ -8,7 +8,7 @@ use rgbn::calib::{self, CalibOptions, Calibration, SphereSpec};
 use rgbn::geom;
 use rgbn::ps::{self, SolveOptions};
 use rgbn::rgbn::Rgbn;
-use rgbn::sim::Circle;
+use rgbn::geom::Circle;
 use rgbn::stack::input::{self, InputOptions};
 use rgbn::stack::{image_io, Stack};
 

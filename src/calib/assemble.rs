@@ -9,8 +9,8 @@ use super::highlight::{self, Highlight};
 use super::near::{self, MirrorGeom};
 use super::view::ViewModel;
 use super::{
-    stats, white, CalibOptions, Calibration, Light, LightSource, Lights, Resolved, SphereOrigins, SpheresReport,
-};
+    stats, white, CalibOptions, Calibration, Resolved, SphereOrigins, SpheresReport};
+use crate::stack::{Light, LightSource, Lights};
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 use crate::{Error, Result};
@@ -120,7 +120,7 @@ pub(super) fn lights(
             .map(|t| {
                 let p = g.to_solver_px((*t)?.position);
                 let at_white = geom::sub(p, [w.circle.x, -w.circle.y, 0.0]);
-                let reference = crate::ps::near::reference_point(stack.width, stack.height);
+                let reference = crate::stack::lights::reference_point(stack.width, stack.height);
                 let at_center = geom::sub(p, reference);
                 let scale = geom::dot(at_white, at_white) / geom::dot(at_center, at_center).max(f64::MIN_POSITIVE);
                 Some((geom::normalize(at_white)?, scale))

@@ -21,7 +21,7 @@ use serde::Serialize;
 use super::stats::{self, grey};
 use super::view::ViewModel;
 use crate::geom::{self, Vec3};
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::Stack;
 
 /// A rival blob at least this strong (energy relative to the chosen one) makes the frame ambiguous.

@@ -7,7 +7,7 @@
 //! full resolution.
 
 use super::stats;
-use crate::sim::Circle;
+use crate::geom::Circle;
 use rayon::prelude::*;
 
 /// A candidate circle and how much of its circumference has edge evidence (0..1).

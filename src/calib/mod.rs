@@ -11,7 +11,6 @@
 pub mod assemble;
 pub mod highlight;
 pub mod hough;
-pub mod lights;
 pub mod near;
 pub mod outline;
 pub mod overlay;
@@ -24,12 +23,11 @@ pub mod white;
 
 use serde::Serialize;
 
-pub use lights::{Light, LightSource, Lights};
 pub use sphere::FoundSphere;
 pub use station_file::StationFile;
 
-use crate::sim::Circle;
-use crate::stack::{Mask, Stack};
+use crate::geom::Circle;
+use crate::stack::{Lights, Mask, Stack};
 use crate::{Error, Result};
 use view::ViewModel;
 

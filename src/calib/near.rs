@@ -18,7 +18,7 @@ use serde::Serialize;
 
 use super::view::ViewModel;
 use crate::geom::{self, Vec3};
-use crate::sim::Circle;
+use crate::geom::Circle;
 
 /// A triangulated light position.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

@@ -9,7 +9,7 @@
 
 use super::view::{Cone, ViewModel};
 use crate::geom::{self, Vec3};
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::Mask;
 
 /// Least-squares circle through points (Kåsa fit followed by Gauss–Newton on the geometric error).

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use super::view::ViewModel;
 use super::{rim, stats, Calibration};
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::{image_io, Stack};
 use crate::Result;
 

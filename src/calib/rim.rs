@@ -12,7 +12,7 @@ use super::outline::{self, Outline};
 use super::stats::bilinear;
 use super::view::ViewModel;
 use crate::geom;
-use crate::sim::Circle;
+use crate::geom::Circle;
 
 /// Distance from the circle's centre, along image direction `angle`, to the sphere's
 /// outline under `view`.

@@ -22,7 +22,7 @@ use super::hough;
 use super::rim::{self, RimFit};
 use super::stats::{self, grey};
 use super::view::ViewModel;
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::Stack;
 
 /// A found (or pinned) sphere.

@@ -14,7 +14,7 @@
 //! Under orthography it is simply the outline.
 
 use crate::geom::{self, Vec3};
-use crate::sim::Circle;
+use crate::geom::Circle;
 
 /// The camera model used to interpret sphere pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -14,7 +14,7 @@ use serde::Serialize;
 use super::stats::grey;
 use super::view::ViewModel;
 use crate::geom::{self, Vec3};
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::Stack;
 
 /// Only pixels inside this fraction of the radius (the rim is blurred and foreshortened).

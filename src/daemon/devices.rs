@@ -12,11 +12,13 @@ use serde::{Deserialize, Serialize};
 
 use super::config::StationConfig;
 use crate::calib::view::ViewModel;
-use crate::calib::{CalibOptions, FoundSphere, Lights, SphereSpec};
+use crate::calib::{CalibOptions, FoundSphere, SphereSpec};
+use crate::stack::Lights;
 use crate::camera::{Camera, CameraInfo};
 use crate::dome::{Dome, DomeInfo};
 use crate::geom::Vec3;
-use crate::sim::{Circle, SimWorld};
+use crate::geom::Circle;
+use crate::sim::SimWorld;
 use crate::stack::input;
 use crate::{Error, Result};
 

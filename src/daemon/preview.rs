@@ -5,10 +5,10 @@
 //! raw, the dark frame first), the calibration spheres left out (they are not the
 //! object), and an 8-bit PNG reduced to at most [`MAX_WIDTH`] columns for the browser.
 
-use crate::calib::{Light, LightSource};
+use crate::stack::{Light, LightSource};
 use crate::geom::Vec3;
 use crate::ps::preview::IncrementalLs;
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::Image16;
 use crate::Result;
 

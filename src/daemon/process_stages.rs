@@ -19,7 +19,7 @@ use super::names;
 use super::record::{error_line, Source, State};
 use super::stages::{AliveGuard, Msg, Renderable, Solvable};
 use super::state::{Daemon, Job};
-use crate::calib::{LightSource, Lights};
+use crate::stack::{LightSource, Lights};
 use crate::ps::edges::{self, EdgeOptions};
 use crate::ps::{self, Method, SolveOptions};
 use crate::render::RenderOptions;

@@ -21,7 +21,7 @@ use crossbeam_channel::{bounded, Receiver, Sender};
 
 use super::devices::{OwnedDevices, StationCalibration};
 use super::state::{Daemon, Job};
-use crate::calib::Lights;
+use crate::stack::Lights;
 use crate::capture::FrameCheck;
 use crate::ps::SolveOptions;
 use crate::rgbn::Rgbn;

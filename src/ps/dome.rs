@@ -17,7 +17,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calib::{Light, LightSource, Lights};
+use crate::stack::{Light, LightSource, Lights};
 use crate::geom::{self, Vec3};
 use crate::{Error, Result};
 
@@ -82,7 +82,7 @@ impl DomeFile {
                 self.lights.len()
             )));
         }
-        let centre = super::near::reference_point(width, height);
+        let centre = crate::stack::lights::reference_point(width, height);
         let lights = (0..n)
             .map(|k| {
                 let pos = self.position_px(k, width, height);

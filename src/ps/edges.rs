@@ -24,7 +24,7 @@ use super::block::avx2_available;
 use super::kernel::LUMA;
 use super::lanes::{self, L};
 use super::lights::light_rows;
-use crate::calib::Lights;
+use crate::stack::Lights;
 use crate::rgbn::DepthEdges;
 use crate::stack::{Image16, Stack};
 use crate::{Error, Result};

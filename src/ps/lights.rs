@@ -3,7 +3,7 @@
 //! kernel loop runs over whole chunks (padding lights have zero direction and are never
 //! usable, so they add nothing to any sum).
 
-use crate::calib::Lights;
+use crate::stack::Lights;
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 use crate::{Error, Result};
@@ -95,7 +95,7 @@ impl LightRows {
 /// the same dome, e.g. psmImages `chrome/` for `cat/`).
 pub fn light_rows(stack: &Stack, lights: &Lights) -> Result<LightRows> {
     lights.validate()?;
-    let by_name = |l: &crate::calib::Light| stack.frames.iter().position(|f| f.meta.file == l.file);
+    let by_name = |l: &crate::stack::Light| stack.frames.iter().position(|f| f.meta.file == l.file);
     let frame: Vec<usize> = if let Some(v) = lights.lights.iter().map(by_name).collect::<Option<Vec<_>>>() {
         v
     } else if lights.len() == stack.len() {
@@ -150,7 +150,7 @@ pub fn light_rows(stack: &Stack, lights: &Lights) -> Result<LightRows> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calib::LightSource;
+    use crate::stack::LightSource;
     use crate::stack::{Frame, FrameKind, FrameMeta, Image16};
 
     fn stack(names: &[&str]) -> Stack {

@@ -36,10 +36,10 @@ use serde::{Deserialize, Serialize};
 
 pub use lights::{light_rows, LightRows};
 
-use crate::calib::Lights;
+use crate::stack::Lights;
 use crate::geom;
 use crate::rgbn::Rgbn;
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::{Mask, Stack};
 use crate::{Error, Result};
 

@@ -10,18 +10,13 @@ use super::solve::{self, Pass, PassCounts};
 use super::tile::NearGeometry;
 use super::Method;
 use crate::rgbn::Rgbn;
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::{Mask, Stack};
 
 /// Solve passes: the plane, then two depth refinements.
 pub const NEAR_PASSES: usize = 3;
 /// Long side of the coarse grid the depth is integrated on.
 pub const DEPTH_GRID: usize = 256;
-
-/// Where the lights' stated intensities hold: the image centre on the object plane.
-pub fn reference_point(width: usize, height: usize) -> [f64; 3] {
-    [width as f64 / 2.0, -(height as f64) / 2.0, 0.0]
-}
 
 /// Solve with per-pixel light directions and fall-off. `rows.position` must be set.
 /// Returns the image, the last pass's counts and the number of passes.
@@ -42,7 +37,7 @@ pub fn solve_near(
         let geo = NearGeometry {
             positions: &positions,
             depth: &depth,
-            reference: reference_point(w, h),
+            reference: crate::stack::lights::reference_point(w, h),
         };
         let pass = Pass {
             stack,

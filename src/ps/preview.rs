@@ -13,7 +13,7 @@ use std::path::Path;
 use rayon::prelude::*;
 
 use super::kernel::LUMA;
-use crate::calib::Light;
+use crate::stack::Light;
 use crate::geom;
 use crate::rgbn::{png_out, Rgbn};
 use crate::stack::Image16;
@@ -167,7 +167,7 @@ impl IncrementalLs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calib::LightSource;
+    use crate::stack::LightSource;
     use crate::sim::lights::dome_directions;
 
     #[test]

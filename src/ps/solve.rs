@@ -15,7 +15,7 @@ use super::tile::{NearGeometry, Tile};
 use super::Method;
 use crate::geom::{self, Vec3};
 use crate::rgbn::Rgbn;
-use crate::sim::Circle;
+use crate::geom::Circle;
 use crate::stack::{Mask, Stack};
 
 pub use super::row_out::PassCounts;

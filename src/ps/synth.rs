@@ -7,7 +7,7 @@
 
 use rayon::prelude::*;
 
-use crate::calib::{LightSource, Lights};
+use crate::stack::{LightSource, Lights};
 use crate::geom::{self, Vec3};
 use crate::sim::lights::dome_directions;
 use crate::stack::{session, Frame, FrameKind, FrameMeta, Image16, Stack};

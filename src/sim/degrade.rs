@@ -10,7 +10,8 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::scene::{Circle, Scene};
+use super::scene::Scene;
+use crate::geom::Circle;
 use super::SimLight;
 use crate::geom;
 use crate::stack::Image16;

@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::calib::Lights;
+use crate::stack::Lights;
 use crate::geom;
 use crate::rgbn::{DepthEdges, Rgbn};
 

@@ -17,7 +17,7 @@ use std::sync::{Arc, Mutex};
 
 pub use degrade::Degrade;
 pub use lights::{LightRig, SimLight};
-pub use scene::{Circle, Projection, Scene, SceneKind};
+pub use scene::{Projection, Scene, SceneKind};
 pub use sensor::Sensor;
 
 /// Everything that defines a simulated capture.

@@ -5,15 +5,7 @@
 //! towards the camera. The object is seen orthographically; the spheres are traced with
 //! the camera model (orthographic or pinhole) so that off-axis calibration can be tested.
 
-use crate::geom::{self, Vec3};
-
-/// A sphere's image circle, in pixel coordinates (col, row of the centre; radius in px).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Circle {
-    pub x: f64,
-    pub y: f64,
-    pub r: f64,
-}
+use crate::geom::{self, Circle, Vec3};
 
 /// How the simulated camera projects.
 #[derive(Debug, Clone, Copy, PartialEq)]

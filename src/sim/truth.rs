@@ -6,8 +6,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Circle, SimWorld};
-use crate::calib::{Light, LightSource, Lights};
+use super::SimWorld;
+use crate::geom::Circle;
+use crate::stack::{Light, LightSource, Lights};
 use crate::rgbn::{exr_io, png_out, DepthEdges, Rgbn};
 use crate::{atomic, Result};
 

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use super::image_io::{self, LoadOptions};
 use super::{diligent, lp, session, Frame, FrameKind, FrameMeta, Stack};
-use crate::calib::{LightSource, Lights};
+use crate::stack::{LightSource, Lights};
 use crate::{Error, Result};
 
 /// What kind of folder an input was.

@@ -1,5 +1,6 @@
-//! The per-light calibration result and its two file formats: `lights.json` (everything)
-//! and the RTI `.lp` file (directions only) that other tools read.
+//! The lights of a stack, as calibration finds them and as light files give them, with
+//! their two file formats: `lights.json` (everything) and the RTI `.lp` file (directions
+//! only) that other tools read.
 
 use std::path::Path;
 
@@ -7,6 +8,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::geom::{self, Vec3};
 use crate::{atomic, Error, Result};
+
+/// Where a near light's stated intensity holds: the image centre on the object plane
+/// (image x right, y up, in pixels).
+pub fn reference_point(width: usize, height: usize) -> [f64; 3] {
+    [width as f64 / 2.0, -(height as f64) / 2.0, 0.0]
+}
 
 /// How a light's direction (and intensity) was obtained.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

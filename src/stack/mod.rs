@@ -7,12 +7,15 @@
 pub mod diligent;
 pub mod image_io;
 pub mod input;
+pub mod lights;
 pub mod lp;
 pub mod manifest;
 pub mod session;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+
+pub use lights::{Light, LightSource, Lights};
 
 use crate::{Error, Result};
 
