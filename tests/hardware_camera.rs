@@ -16,7 +16,7 @@ use rgbn::camera::convert::PixelFormat;
 use rgbn::camera::list::{list_devices, ListOptions};
 use rgbn::camera::v4l::{V4lCamera, V4lConfig};
 use rgbn::camera::Camera;
-use rgbn::capture::clock;
+use rgbn::clock;
 
 /// The camera under test, or `None` (with a note) when none is configured.
 fn camera_path() -> Option<PathBuf> {

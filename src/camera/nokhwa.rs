@@ -35,7 +35,7 @@ use crossbeam_channel::{bounded, select, Receiver, RecvTimeoutError, Sender};
 use super::convert::{self, Decoding, PixelFormat, RawFrame, LINEAR_WHITE_LEVEL};
 use super::list::{CameraEntry, ControlEntry, FormatEntry, SizeEntry};
 use super::{Camera, CameraInfo, Grab};
-use crate::capture::clock;
+use crate::clock;
 use crate::error::DeviceErrorKind;
 use crate::stack::Image16;
 use crate::{Error, Result};

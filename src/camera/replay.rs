@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use super::{Camera, CameraInfo, Grab};
-use crate::capture::clock;
+use crate::clock;
 use crate::error::DeviceErrorKind;
 use crate::stack::image_io::{self, LoadOptions};
 use crate::stack::manifest::Manifest;

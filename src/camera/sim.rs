@@ -3,7 +3,7 @@
 use std::sync::Arc;
 
 use super::{Camera, CameraInfo, Grab};
-use crate::capture::clock;
+use crate::clock;
 use crate::error::DeviceErrorKind;
 use crate::sim::{Projection, SimWorld};
 use crate::{Error, Result};

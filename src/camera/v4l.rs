@@ -40,7 +40,7 @@ use self::negotiate::{DriverFormat, Negotiated};
 use self::timing::{ClockMap, FrameGate, SequenceCounter};
 use super::convert::LINEAR_WHITE_LEVEL;
 use super::{Camera, CameraInfo, Grab};
-use crate::capture::clock;
+use crate::clock;
 use crate::error::DeviceErrorKind;
 use crate::{Error, Result};
 

@@ -4,7 +4,6 @@
 //! this plan is resumed: only the frames the journal does not vouch for are taken.
 
 pub mod check;
-pub mod clock;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,6 +14,7 @@ use serde::Serialize;
 pub use check::FrameCheck;
 
 use crate::camera::Camera;
+use crate::clock;
 use crate::dome::Dome;
 use crate::stack::manifest::{CapturePlan, Manifest, SCHEMA_VERSION};
 use crate::stack::session::{light_file_name, SessionWriter};

@@ -122,7 +122,7 @@ fn write_labels(path: &Path, rgbn: &Rgbn, opts: &RenderOptions) -> anyhow::Resul
     let white = if opts.params.common.white > 0.0 {
         opts.params.common.white
     } else {
-        render::canvas::white_point(rgbn)
+        rgbn.white_point()
     };
     let sp = opts.params.segments.to_segment_params(rgbn.pixels());
     let seg = rgbn::rgbn::segment::segment(rgbn, &sp, white);
@@ -187,7 +187,7 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<serde_json::Value> {
     }
     if let Some(m) = &args.mesh {
         let t = Instant::now();
-        let white = render::canvas::white_point(&rgbn);
+        let white = rgbn.white_point();
         let mesh = export_mesh(
             &rgbn,
             m,

@@ -37,7 +37,7 @@ pub fn frame_png(img: &Image16, white: u16) -> Result<Vec<u8>> {
     let (w, h) = (img.width.div_ceil(step), img.height.div_ceil(step));
     let ch = img.channels.max(1);
     let white_f = f32::from(white.max(1));
-    let lut: Vec<u8> = (0..=1024).map(|i| crate::render::srgb_u8(i as f32 / 1024.0)).collect();
+    let lut: Vec<u8> = (0..=1024).map(|i| crate::colour::srgb_u8(i as f32 / 1024.0)).collect();
     let mut rgb = vec![0u8; w * h * 3];
     for r in 0..h {
         for c in 0..w {

@@ -21,6 +21,7 @@
 //! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a
 //! run-time CPU check.
 
+use crate::cpu::avx2_available;
 use super::few_lit;
 use super::gather_lanes::GatherLights;
 #[cfg(target_arch = "x86_64")]
@@ -180,7 +181,7 @@ fn gather<const FMA: bool>(
     // they lived in memory, and LLVM made the running maximum a masked store, which is
     // microcoded on AMD cores: it cost a tenth of the whole solve).
     #[cfg(target_arch = "x86_64")]
-    let avx512 = FMA && super::lanes::avx512_available();
+    let avx512 = FMA && crate::cpu::avx512_available();
     for b in 0..nb {
         let lanes = (n - b * L).min(L);
         #[cfg(target_arch = "x86_64")]
@@ -732,24 +733,6 @@ kernel_build!(
     "avx2,fma,avx512f,avx512vl"
 );
 
-/// Whether the AVX2 + FMA kernels run on this CPU (`RGBN_PORTABLE=1` forces the portable
-/// ones, for comparison).
-pub fn avx2_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVX2: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVX2.get_or_init(|| {
-            std::env::var_os("RGBN_PORTABLE").is_none()
-                && std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// Run `op` on pixels `i0 .. i0 + n` of the tile (`want[p]`: solve pixel `p`); results
 /// land in `out[slot0 + p]`.
 /// `portable` forces the baseline kernels.
@@ -767,7 +750,7 @@ pub fn dispatch(
     out: &mut RowOut<'_>,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if !portable && avx2_available() && super::lanes::avx512_available() {
+    if !portable && avx2_available() && crate::cpu::avx512_available() {
         // SAFETY: `run_avx512` needs AVX2, FMA, AVX-512F and VL, all checked at run time
         // by `avx2_available` and `avx512_available` (is_x86_feature_detected).
         unsafe { run_avx512(op, job, t, i0, n, want, slot0, planes, out) };

@@ -20,7 +20,7 @@
 
 use rayon::prelude::*;
 
-use super::block::avx2_available;
+use crate::cpu::avx2_available;
 use super::kernel::LUMA;
 use super::lanes::{self, L};
 use super::lights::light_rows;

@@ -445,17 +445,6 @@ pub fn prefetch(s: &[u16], at: usize) {
     }
 }
 
-/// Whether this CPU has AVX-512F and VL (checked once; `RGBN_NO_AVX512=1` says no).
-#[cfg(target_arch = "x86_64")]
-pub fn avx512_available() -> bool {
-    static AVX512: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *AVX512.get_or_init(|| {
-        std::env::var_os("RGBN_NO_AVX512").is_none()
-            && std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::{gt_bits, lane_bits, F8, L};

@@ -439,7 +439,7 @@ pub fn solve<const FMA: bool>(
     let rgb = srcs.iter().all(|&(_, ch)| ch == 3);
     let shortest = super::lanes::shortest(srcs.iter().map(|&(s, _)| s));
     #[cfg(target_arch = "x86_64")]
-    let avx512 = FMA && super::lanes::avx512_available();
+    let avx512 = FMA && crate::cpu::avx512_available();
     // The samples are summed a chunk of the row at a time, [`GROUP`] lights at a
     // time: with every light's frame read for each block in turn, 32 frames each gave
     // 48 bytes per visit, and the memory system served them at about half the rate of

@@ -372,7 +372,7 @@ mod tests {
             let g: Vec<V> = grey[..dirs.len()].iter().map(|v| std::array::from_fn(|l| v[l])).collect();
             let (above, upto) = ([above; L], [above + width; L]);
             let mut builds = vec![false];
-            if crate::ps::block::avx2_available() {
+            if crate::cpu::avx2_available() {
                 builds.push(true);
             }
             for fma in builds {

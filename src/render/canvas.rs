@@ -174,25 +174,6 @@ impl Layer {
     }
 }
 
-/// A robust white point for albedo display: the 99th percentile of the masked albedo's
-/// brightest channel, so that a few specular outliers do not make everything dark.
-pub fn white_point(rgbn: &Rgbn) -> f32 {
-    let mut v: Vec<f32> = rgbn
-        .albedo
-        .par_iter()
-        .zip(rgbn.mask.par_iter())
-        .filter(|(_, &m)| m)
-        .map(|(a, _)| a[0].max(a[1]).max(a[2]))
-        .filter(|v| v.is_finite() && *v > 0.0)
-        .collect();
-    if v.is_empty() {
-        return 1.0;
-    }
-    let k = ((v.len() - 1) as f32 * 0.99) as usize;
-    let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
-    x.max(1e-6)
-}
-
 /// Albedo scaled to the white point and clamped to 0..1 (black outside the mask).
 pub fn display_albedo(albedo: &[[f32; 3]], mask: &[bool], white: f32) -> Vec<[f32; 3]> {
     let inv = 1.0 / white.max(1e-6);

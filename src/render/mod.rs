@@ -19,7 +19,7 @@ pub mod shadows;
 pub mod toon;
 pub mod watercolour;
 
-use canvas::{unit_light, white_point, Canvas, Layer};
+use canvas::{unit_light, Canvas, Layer};
 use segments::SegmentStyle;
 
 use crate::rgbn::Rgbn;
@@ -196,7 +196,7 @@ pub fn render_linear(rgbn: &Rgbn, style: &str, opts: &RenderOptions) -> Result<C
     let white = if opts.params.common.white > 0.0 {
         opts.params.common.white
     } else {
-        white_point(rgbn)
+        rgbn.white_point()
     };
     let ctx = Ctx {
         rgbn,
@@ -396,20 +396,7 @@ fn layer(ctx: &Ctx<'_>, name: &str) -> Result<Layer> {
     })
 }
 
-/// Linear value in 0..1 to an 8-bit sRGB code.
-pub fn srgb_u8(linear: f32) -> u8 {
-    let v = if linear.is_finite() {
-        linear.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let s = if v <= 0.003_130_8 {
-        12.92 * v
-    } else {
-        1.055 * v.powf(1.0 / 2.4) - 0.055
-    };
-    (s * 255.0 + 0.5) as u8
-}
+pub use crate::colour::srgb_u8;
 
 #[cfg(test)]
 mod tests {

@@ -50,11 +50,6 @@ pub fn ramp(s: f32, bands: usize, softness: f32) -> f32 {
     tone / (b - 1.0).max(1.0)
 }
 
-/// A robust white point for albedo display (kept for callers outside `render`).
-pub fn max_albedo(rgbn: &crate::rgbn::Rgbn) -> f32 {
-    super::canvas::white_point(rgbn)
-}
-
 /// Normals the toon styles shade with: bilateral-denoised unless `sigma_px` is 0.
 pub fn toon_normals(ctx: &Ctx<'_>, p: &ToonParams) -> Vec<[f32; 3]> {
     if p.sigma_px > 0.0 {

@@ -70,7 +70,7 @@ pub struct Guide {
 }
 
 impl Guide {
-    /// The guide for `rgbn` with albedo white point `white` (see `render::white_point`).
+    /// The guide for `rgbn` with albedo white point `white` (see [`Rgbn::white_point`]).
     pub fn new(rgbn: &Rgbn, params: &BilateralParams, white: f32) -> Self {
         let use_c = params.sigma_colour_lab > 0.0;
         let use_n = params.sigma_normal > 0.0;

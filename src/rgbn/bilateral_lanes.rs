@@ -302,7 +302,7 @@ macro_rules! stamp {
         #[allow(unsafe_code)]
         fn $name(p: &Padded, inv2s: f32, y: usize, selected: &[bool]) -> Vec<(usize, [[f32; LANES]; MAX_CHANNELS])> {
             #[cfg(target_arch = "x86_64")]
-            if crate::ps::block::avx2_available() {
+            if crate::cpu::avx2_available() {
                 // SAFETY: `avx2_available` has checked AVX2 and FMA at run time.
                 return unsafe { avx2::rows::<$d, $c>(p, inv2s, y, selected) };
             }

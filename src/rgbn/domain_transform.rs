@@ -187,7 +187,7 @@ fn boxes(quads: &mut Vec<Quad>, spare: &mut Vec<Quad>, size: (usize, usize), dis
 fn box_rows(quads: &mut [Quad], dist: &[f32], row_len: usize, radius: f32) {
     let r = f64::from(radius.max(0.5));
     let len = row_len.max(1);
-    let avx2 = crate::ps::block::avx2_available();
+    let avx2 = crate::cpu::avx2_available();
     quads
         .par_chunks_mut(len)
         .zip(dist.par_chunks(len))
@@ -203,7 +203,7 @@ fn box_across(src: &[Quad], size: (usize, usize), dist: &[f32], dst: &mut Vec<Qu
     const STRIP: usize = 8;
     let (sw, sh) = size;
     let r = f64::from(radius.max(0.5));
-    let avx2 = crate::ps::block::avx2_available();
+    let avx2 = crate::cpu::avx2_available();
     // `filter` hands in a buffer of the image's size; anything else is replaced.
     if dst.len() != src.len() {
         *dst = vec![[0.0; 4]; src.len()];

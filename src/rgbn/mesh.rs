@@ -50,7 +50,7 @@ pub fn height_field_mesh(rgbn: &Rgbn, depth_px: &Plane, params: &MeshParams) -> 
         }
         index[i] = positions.len() as u32;
         positions.push([(i % w) as f32, -((i / w) as f32), depth_px.data[i] * params.z_scale]);
-        colours.push(rgbn.albedo[i].map(|v| crate::render::srgb_u8(v / params.white.max(1e-6))));
+        colours.push(rgbn.albedo[i].map(|v| crate::colour::srgb_u8(v / params.white.max(1e-6))));
     }
     let mut triangles = Vec::new();
     for y in 0..h.saturating_sub(1) {

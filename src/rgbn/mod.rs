@@ -68,6 +68,27 @@ impl Rgbn {
         self.width * self.height
     }
 
+    /// A robust white point for albedo display: the 99th percentile of the masked
+    /// albedo's brightest channel, so that a few specular outliers do not make
+    /// everything dark (1 when nothing is lit).
+    pub fn white_point(&self) -> f32 {
+        use rayon::prelude::*;
+        let mut v: Vec<f32> = self
+            .albedo
+            .par_iter()
+            .zip(self.mask.par_iter())
+            .filter(|(_, &m)| m)
+            .map(|(a, _)| a[0].max(a[1]).max(a[2]))
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .collect();
+        if v.is_empty() {
+            return 1.0;
+        }
+        let k = ((v.len() - 1) as f32 * 0.99) as usize;
+        let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+        x.max(1e-6)
+    }
+
     /// Index of pixel (col, row).
     #[inline]
     pub fn index(&self, col: usize, row: usize) -> usize {

@@ -7,7 +7,7 @@ use std::path::Path;
 use rayon::prelude::*;
 
 use super::{DepthEdges, Rgbn};
-use crate::render::{srgb_u8, toon::max_albedo};
+use crate::colour::srgb_u8;
 use crate::stack::image_io;
 use crate::stack::Image16;
 use crate::Result;
@@ -45,7 +45,7 @@ pub fn read_normals_png(path: &Path) -> Result<(usize, usize, Vec<[f32; 3]>)> {
 }
 
 pub fn write_albedo_png(path: &Path, r: &Rgbn) -> Result<()> {
-    let white = max_albedo(r);
+    let white = r.white_point();
     let mut data = vec![0u8; r.pixels() * 3];
     for i in 0..r.pixels() {
         if r.mask[i] {

@@ -9,6 +9,7 @@ use std::path::Path;
 use image::{DynamicImage, ImageFormat, ImageReader};
 
 use super::Image16;
+use crate::colour::srgb_to_linear;
 use crate::{atomic, Error, Result};
 
 /// How 8-bit samples encode light.
@@ -47,15 +48,6 @@ impl LoadOptions {
 pub struct Loaded {
     pub image: Image16,
     pub white_level: u16,
-}
-
-/// sRGB code (0..1) to linear (0..1).
-pub fn srgb_to_linear(v: f32) -> f32 {
-    if v <= 0.040_45 {
-        v / 12.92
-    } else {
-        ((v + 0.055) / 1.055).powf(2.4)
-    }
 }
 
 /// Load one image file as linear samples.
@@ -348,12 +340,5 @@ mod tests {
         assert!((code(&jpeg, Encoding::Linear) - linear).abs() < 0.01);
         assert!((code(&plain, Encoding::Srgb) - decoded).abs() < 1e-4);
         assert!((code(&tagged, Encoding::Linear) - linear).abs() < 1e-9);
-    }
-
-    #[test]
-    fn srgb_decoding_is_monotone_and_exact_at_ends() {
-        assert_eq!(srgb_to_linear(0.0), 0.0);
-        assert!((srgb_to_linear(1.0) - 1.0).abs() < 1e-6);
-        assert!((srgb_to_linear(0.5) - 0.214).abs() < 1e-3);
     }
 }

@@ -142,7 +142,7 @@ mod tests {
         let jpeg = encode_jpeg(16, 8, |x, _| if x < 8 { [64, 64, 64] } else { [255, 255, 255] });
         let img = to_linear(&raw(16, 8, &jpeg), &Decoding::default()).unwrap();
         assert_eq!((img.width, img.height, img.channels), (16, 8, 3));
-        let dark = f64::from(crate::stack::image_io::srgb_to_linear(64.0 / 255.0)) * 65535.0;
+        let dark = f64::from(crate::colour::srgb_to_linear(64.0 / 255.0)) * 65535.0;
         let left = f64::from(img.data[(4 * 16 + 2) * 3]);
         // Two 8-bit codes of JPEG error around code 64 are about 60 linear steps.
         assert!((left - dark).abs() < 120.0, "{left} vs {dark}");

@@ -3,7 +3,7 @@
 use std::sync::OnceLock;
 
 use super::{Transfer, LINEAR_WHITE_LEVEL};
-use crate::stack::image_io::srgb_to_linear;
+use crate::colour::srgb_to_linear;
 
 /// Grid points of the sRGB table for fractional code values (YUYV decodes to
 /// non-integer R'G'B'); linear interpolation between them stays within 0.002 of a
