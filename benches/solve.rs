@@ -5,7 +5,8 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 use rgbn::ps::edges::{self, EdgeOptions};
-use rgbn::ps::{self, synth, Method, SolveOptions};
+use rgbn::ps::{self, Method, SolveOptions};
+use rgbn::sim::synth;
 
 /// The allocator the binary runs with (see `rgbn::huge_pages`).
 #[global_allocator]

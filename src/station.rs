@@ -6,9 +6,11 @@ use std::path::Path;
 use std::sync::Arc;
 
 use crate::camera::replay::ReplayCamera;
-use crate::camera::{sim::SimCamera, Camera};
+use crate::camera::Camera;
 use crate::dome::serial::{SerialDome, SerialOptions};
-use crate::dome::{manual::ManualDome, sim::SimDome, Dome};
+use crate::dome::{manual::ManualDome, Dome};
+use crate::sim::camera::SimCamera;
+use crate::sim::dome::SimDome;
 use crate::sim::{SimConfig, SimWorld};
 use crate::{Error, Result};
 

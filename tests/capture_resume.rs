@@ -3,9 +3,9 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use rgbn::camera::sim::{SimCamera, BASE_EXPOSURE_US};
+use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::capture::{self, CaptureOptions};
-use rgbn::dome::sim::SimDome;
+use rgbn::sim::dome::SimDome;
 use rgbn::sim::{render, SimConfig, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
 use rgbn::stack::session;

@@ -91,7 +91,7 @@ fn near_light_solver_beats_the_directional_one_on_a_near_dome() {
 fn ls_is_the_diligent_baseline_arithmetic() {
     // A small synthetic stack with clipping and shadows; the baseline computed here in
     // f64 from its definition (divide by intensity, BT.601 grey, clip at 1, LS over all).
-    let (stack, mut lights) = ps::synth::stack(96, 64, 12, 3).unwrap();
+    let (stack, mut lights) = rgbn::sim::synth::stack(96, 64, 12, 3).unwrap();
     for (k, l) in lights.lights.iter_mut().enumerate() {
         l.intensity = [0.7 + 0.02 * k as f64, 0.8, 0.9 - 0.01 * k as f64];
     }

@@ -5,10 +5,10 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use rgbn::camera::replay::ReplayCamera;
-use rgbn::camera::sim::{SimCamera, BASE_EXPOSURE_US};
+use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::camera::Camera;
 use rgbn::capture::{self, CaptureOptions};
-use rgbn::dome::sim::SimDome;
+use rgbn::sim::dome::SimDome;
 use rgbn::sim::{SimConfig, SimWorld};
 use rgbn::stack::manifest::{CapturePlan, Manifest};
 

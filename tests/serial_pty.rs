@@ -9,11 +9,11 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use rgbn::camera::sim::SimCamera;
+use rgbn::sim::camera::SimCamera;
 use rgbn::capture::{self, CaptureOptions, CaptureReport};
 use rgbn::dome::pty_sim::{PtySim, PtySimOptions};
 use rgbn::dome::serial::{SerialDome, SerialOptions};
-use rgbn::dome::sim::SimDome;
+use rgbn::sim::dome::SimDome;
 use rgbn::dome::Dome;
 use rgbn::error::DeviceErrorKind;
 use rgbn::sim::render::read_signature;

@@ -9,6 +9,7 @@
 //! highlight fails the calibration (naming the frame) unless the operator allows it.
 
 pub mod assemble;
+pub mod dome;
 pub mod highlight;
 pub mod hough;
 pub mod near;

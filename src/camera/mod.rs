@@ -1,31 +1,19 @@
-//! The camera seam. Backends: `sim` (the simulated station). Real backends (V4L2,
-//! replay) implement the same trait, so the capture runner never knows which it drives.
+//! The camera seam. Backends: `v4l` (V4L2), `nokhwa` and `replay` (a recorded session);
+//! the simulated camera (`sim::camera`) implements the same trait, so the capture runner
+//! never knows which it drives.
 
 pub mod convert;
 pub mod list;
 #[cfg(feature = "nokhwa")]
 pub mod nokhwa;
 pub mod replay;
-pub mod sim;
 #[cfg(all(target_os = "linux", feature = "v4l"))]
 pub mod v4l;
 
+pub use crate::stack::devices::CameraInfo;
 use crate::stack::Image16;
 use crate::Result;
 
-/// What a camera is and what it delivers.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct CameraInfo {
-    pub backend: String,
-    pub name: String,
-    pub width: usize,
-    pub height: usize,
-    pub channels: usize,
-    /// Full scale of the samples the camera delivers (already linear).
-    pub white_level: u16,
-    /// Focal length in pixels, when known; `None` means treat as orthographic.
-    pub focal_px: Option<f64>,
-}
 
 /// One delivered frame.
 #[derive(Debug, Clone)]

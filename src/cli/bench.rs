@@ -11,7 +11,8 @@ use clap::Args;
 use serde_json::json;
 
 use rgbn::ps::edges::{self, EdgeOptions};
-use rgbn::ps::{self, synth, Method, SolveOptions};
+use rgbn::ps::{self, Method, SolveOptions};
+use rgbn::sim::synth;
 
 #[derive(Debug, Clone, Args)]
 pub struct BenchArgs {

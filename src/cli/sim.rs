@@ -8,9 +8,9 @@ use anyhow::{bail, Context as _};
 use clap::Args;
 use serde_json::json;
 
-use rgbn::camera::sim::{SimCamera, BASE_EXPOSURE_US};
+use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::capture::{self, CaptureOptions};
-use rgbn::dome::sim::SimDome;
+use rgbn::sim::dome::SimDome;
 use rgbn::sim::{truth, Degrade, LightRig, Projection, SceneKind, SimConfig, SimExtras, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
 

@@ -7,7 +7,7 @@ use anyhow::{bail, Context as _};
 use clap::Args;
 use serde_json::json;
 
-use rgbn::ps::dome::DomeFile;
+use rgbn::calib::dome::DomeFile;
 use rgbn::ps::edges::{self, EdgeOptions};
 use rgbn::ps::{self, Method, NearMode, SolveOptions};
 use rgbn::stack::input;

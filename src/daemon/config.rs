@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::camera::sim::BASE_EXPOSURE_US;
+use crate::sim::camera::BASE_EXPOSURE_US;
 use crate::render;
 use crate::sim::{LightRig, Projection, SceneKind, SimConfig};
 use crate::{Error, Result};

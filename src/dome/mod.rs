@@ -1,22 +1,14 @@
-//! The light-dome seam. Backends: `sim`, `serial` (speaking `firmware/protocol`), and
-//! `manual` (the hand-held flash); `pty_sim` runs the real controller behind a pseudo-terminal.
+//! The light-dome seam. Backends: `serial` (speaking `firmware/protocol`) and `manual`
+//! (the hand-held flash); `pty_sim` runs the real controller behind a pseudo-terminal, and
+//! the simulated dome (`sim::dome`) implements the same trait.
 
 pub mod manual;
 pub mod pty_sim;
 pub mod serial;
-pub mod sim;
 
+pub use crate::stack::devices::DomeInfo;
 use crate::Result;
 
-/// What a dome is.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct DomeInfo {
-    pub backend: String,
-    pub name: String,
-    pub channels: usize,
-    pub firmware: Option<String>,
-    pub protocol_version: Option<u16>,
-}
 
 /// A set of lights the station can switch one at a time.
 pub trait Dome: Send {

@@ -770,7 +770,8 @@ pub fn dispatch(
 mod tests {
     use super::super::solve::{self, Pass};
     use super::super::tile::NearGeometry;
-    use super::super::{light_rows, synth, LightRows, Method};
+    use super::super::{light_rows, LightRows, Method};
+    use crate::sim::synth;
     use crate::geom;
     use crate::rgbn::Rgbn;
     use crate::stack::Stack;

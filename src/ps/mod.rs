@@ -9,7 +9,6 @@
 //! [`preview`] keeps a live least-squares normal map during capture.
 
 pub mod block;
-pub mod dome;
 pub mod edge_eval;
 pub mod edges;
 pub mod few_lit;
@@ -29,7 +28,6 @@ pub mod repair;
 pub mod row_out;
 pub mod solve;
 pub mod stream;
-pub mod synth;
 pub mod tile;
 
 use serde::{Deserialize, Serialize};

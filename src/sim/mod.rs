@@ -4,13 +4,16 @@
 //! `dome::sim`): the dome records which light is on, the camera renders what that light
 //! shows. Everything is seeded and deterministic.
 
+pub mod camera;
 pub mod degrade;
+pub mod dome;
 pub mod eval;
 pub mod frames;
 pub mod lights;
 pub mod render;
 pub mod scene;
 pub mod sensor;
+pub mod synth;
 pub mod truth;
 
 use std::sync::{Arc, Mutex};

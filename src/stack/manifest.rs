@@ -7,8 +7,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::FrameMeta;
-use crate::camera::CameraInfo;
-use crate::dome::DomeInfo;
+use crate::stack::devices::{CameraInfo, DomeInfo};
 use crate::{atomic, Error, Result};
 
 /// Bumped whenever a reader of an older manifest would misread a newer one.

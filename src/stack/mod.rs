@@ -4,6 +4,7 @@
 //! light in light order, plus the metadata of each. Samples stay `u16` (no f32 copy of
 //! the stack); `white_level` says what full scale is, so 8-, 12- and 16-bit data mix.
 
+pub mod devices;
 pub mod diligent;
 pub mod image_io;
 pub mod input;

@@ -2,10 +2,10 @@
 
 use std::sync::Arc;
 
-use super::{Camera, CameraInfo, Grab};
+use crate::camera::{Camera, CameraInfo, Grab};
 use crate::clock;
 use crate::error::DeviceErrorKind;
-use crate::sim::{Projection, SimWorld};
+use super::{Projection, SimWorld};
 use crate::{Error, Result};
 
 /// Exposure at which the simulated sensor reaches its nominal scale.

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::stack::{LightSource, Lights};
 use crate::geom::{self, Vec3};
-use crate::sim::lights::dome_directions;
+use super::lights::dome_directions;
 use crate::stack::{session, Frame, FrameKind, FrameMeta, Image16, Stack};
 use crate::Result;
 
