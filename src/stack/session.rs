@@ -218,8 +218,7 @@ pub fn read_stack(dir: &Path) -> Result<(Stack, Manifest)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::CameraInfo;
-    use crate::dome::DomeInfo;
+    use crate::stack::devices::{CameraInfo, DomeInfo};
     use crate::stack::manifest::{CapturePlan, SCHEMA_VERSION};
 
     fn manifest() -> Manifest {
