@@ -238,3 +238,15 @@ fn the_checker_sees_groups_and_skips_macros_and_strings() {
     assert_eq!(named_modules(&code_of(r#"let s = "crate::daemon"; // crate::sim"#)), Vec::<String>::new());
     assert_eq!(named_modules("f(crate::geom::dot(a, b), $crate::x)"), ["geom"]);
 }
+
+#[test]
+fn the_rules_name_exactly_the_crates_modules() {
+    let lib = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/lib.rs")).expect("read lib.rs");
+    let declared: BTreeSet<String> = lib
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("pub mod ").or_else(|| l.trim().strip_prefix("mod ")))
+        .map(|l| l.trim_end_matches(';').to_string())
+        .collect();
+    let listed: BTreeSet<String> = rules().allowed.keys().cloned().collect();
+    assert_eq!(declared, listed, "layers.toml's [modules] and src/lib.rs's modules differ");
+}

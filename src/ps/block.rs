@@ -101,14 +101,6 @@ impl LaneTile {
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
     fn dirs(&self, b: usize) -> [&[V]; 3] {
         dirs_of(&self.dir, self.near, self.k, b)
     }

@@ -35,12 +35,6 @@ impl Fit {
         Self { b, ok: [true; L] }
     }
 
-    /// Lane `l` as a vector (zero where it has none).
-    #[inline(always)]
-    pub fn lane(&self, l: usize) -> [f64; 3] {
-        [self.b[0][l], self.b[1][l], self.b[2][l]]
-    }
-
     /// The scaled normals as f32 lanes.
     #[inline(always)]
     pub fn to_f32(&self) -> [V; 3] {

@@ -168,10 +168,6 @@ impl LsLights {
         };
         &self.wide[..wide]
     }
-
-    pub fn is_empty(&self) -> bool {
-        self.consts.is_empty()
-    }
 }
 
 /// `m += vvᵀ` for the packed upper triangle `m` (xx, xy, xz, yy, yz, zz).

@@ -8,27 +8,27 @@
 //! Depth edges from the shadows each light casts are a separate stage ([`edges`]);
 //! [`preview`] keeps a live least-squares normal map during capture.
 
-pub mod block;
+pub(crate) mod block;
 pub mod edge_eval;
 pub mod edges;
 pub mod few_lit;
-pub mod gather_lanes;
+pub(crate) mod gather_lanes;
 pub mod integrate;
-pub mod kernel;
-pub mod lane_fit;
-pub mod lanes;
+pub(crate) mod kernel;
+pub(crate) mod lane_fit;
+pub(crate) mod lanes;
 pub mod lights;
-pub mod ls_lanes;
+pub(crate) mod ls_lanes;
 pub mod near;
-pub mod normal_eq;
-pub mod passes;
+pub(crate) mod normal_eq;
+pub(crate) mod passes;
 pub mod pixel;
 pub mod preview;
 pub mod repair;
-pub mod row_out;
+pub(crate) mod row_out;
 pub mod solve;
 pub mod stream;
-pub mod tile;
+pub(crate) mod tile;
 
 use serde::{Deserialize, Serialize};
 

@@ -51,14 +51,6 @@ impl Tile {
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
     /// Gather pixels `i0 .. i0 + n` (one row, `n ≤ TILE_PX`): samples times 1/intensity,
     /// clipped samples (any channel at `clip` or above) marked unusable.
     pub fn gather(&mut self, stack: &Stack, rows: &LightRows, i0: usize, n: usize, clip: u16) {
