@@ -1,6 +1,9 @@
-//! The stages wired in sequence: what `rgbn process`, `rgbn demo` and the daemon run.
-//! Each step is one of the library's plain functions; this file only passes values on
-//! and writes the files every command promises.
+//! The stages of a run, each one plain function that `rgbn solve`, `rgbn process`,
+//! `rgbn demo` and the daemon all call: [`lights_stage`] (where the lights come from, one
+//! rule for everyone), [`solve_stage`] (normals, albedo and depth edges), [`write_rgbn`]
+//! and [`render_styles`]. [`process`] chains them. Because every caller goes through the
+//! same functions with the same rules, a daemon replay of a folder and `rgbn process` of
+//! it write the same bytes.
 
 use std::path::Path;
 use std::time::Instant;
@@ -8,12 +11,12 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::calib::{self, overlay, CalibOptions, Calibration};
-use crate::stack::Lights;
 use crate::ps::{self, SolveOptions, SolveStats};
 use crate::render::{self, RenderOptions};
 use crate::rgbn::{exr_io, png_out, Rgbn};
 use crate::stack::input::Input;
-use crate::stack::Stack;
+use crate::stack::{Lights, Stack};
+use crate::geom::Circle;
 use crate::{atomic, Result};
 
 /// Wall time of each stage, in seconds.
@@ -92,13 +95,103 @@ pub fn render_styles(rgbn: &Rgbn, styles: &[&str], opts: &RenderOptions, out: &P
     }
 }
 
+/// Where a run's lights come from.
+#[derive(Debug, Clone, Default)]
+pub struct LightsPlan {
+    /// How to calibrate from the spheres when it comes to that.
+    pub calib: CalibOptions,
+    /// Per-channel lights of the station's dome, for frames that record their channel.
+    pub dome_channels: Option<Lights>,
+    /// Calibrate from the spheres even when the input has lights.
+    pub force_calibrate: bool,
+}
+
+/// The lights a run solves with, and what finding them wrote.
+#[derive(Debug, Clone)]
+pub struct Lit {
+    pub lights: Lights,
+    /// The sphere calibration, when the lights came from one.
+    pub calibration: Option<Calibration>,
+    /// Circles the solve leaves out: the spheres are not part of the object.
+    pub exclude: Vec<Circle>,
+    /// The files written into the output folder.
+    pub files: Vec<String>,
+}
+
+/// The lights stage. The one rule: the input's own lights, unless calibration is forced;
+/// else the dome's per-channel lights, when the plan has them; else a calibration from
+/// the spheres in the frames. Writes `lights.json` and `lights.lp` (and the calibration's
+/// files) into `out`.
+pub fn lights_stage(stack: &Stack, own: Option<&Lights>, plan: &LightsPlan, out: &Path) -> Result<Lit> {
+    atomic::create_dir(out)?;
+    let mut files: Vec<String> = ["lights.json", "lights.lp"].map(String::from).to_vec();
+    let (lights, calibration) = match (own, &plan.dome_channels) {
+        (Some(l), _) if !plan.force_calibrate => (l.clone(), None),
+        (None, Some(dome)) if !plan.force_calibrate => (dome.for_channels_of(&stack.frames)?, None),
+        _ => {
+            let cal = calibrate_to(stack, &plan.calib, out)?;
+            files.extend(["spheres.json", "calib-overlay.png"].map(String::from));
+            (cal.lights.clone(), Some(cal))
+        }
+    };
+    if calibration.is_none() {
+        write_lights(&lights, out)?;
+    }
+    let exclude = calibration
+        .iter()
+        .flat_map(|c| c.spheres.mirrors.iter().chain(&c.spheres.white).map(|m| m.circle))
+        .collect();
+    Ok(Lit {
+        lights,
+        calibration,
+        exclude,
+        files,
+    })
+}
+
+/// A solved image with what the solve reported and how long each half took.
+#[derive(Debug, Clone)]
+pub struct Solved {
+    pub rgbn: Rgbn,
+    pub stats: SolveStats,
+    pub solve_s: f64,
+    pub edges_s: f64,
+}
+
+/// The solve stage: photometric stereo, then the depth edges from the cast shadows.
+pub fn solve_stage(stack: &Stack, lights: &Lights, opts: &SolveOptions) -> Result<Solved> {
+    let t = Instant::now();
+    let (mut rgbn, stats) = ps::solve(stack, lights, None, opts)?;
+    let solve_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    rgbn.edges = Some(ps::edges::depth_edges(
+        stack,
+        lights,
+        &rgbn.mask,
+        &ps::edges::EdgeOptions::default(),
+    )?);
+    Ok(Solved {
+        rgbn,
+        stats,
+        solve_s,
+        edges_s: t.elapsed().as_secs_f64(),
+    })
+}
+
+/// The styles a run renders: the ones asked for, or the standard set.
+pub fn styles_or_default(styles: &[String]) -> Vec<&str> {
+    if styles.is_empty() {
+        render::DEFAULT_STYLES.to_vec()
+    } else {
+        styles.iter().map(String::as_str).collect()
+    }
+}
+
 /// Options of a whole run.
 #[derive(Debug, Clone, Default)]
 pub struct ProcessOptions {
-    pub calib: CalibOptions,
+    pub lights: LightsPlan,
     pub solve: SolveOptions,
-    /// Calibrate even when the input has lights.
-    pub force_calibrate: bool,
     pub styles: Vec<String>,
     pub render: RenderOptions,
 }
@@ -119,59 +212,34 @@ pub struct ProcessReport {
     pub calibration: Option<Calibration>,
 }
 
-/// Calibrate when the input has no lights, then solve, write and render into `out`.
+/// Find the lights, then solve, write and render into `out`.
 pub fn process(input: &Input, opts: &ProcessOptions, out: &Path) -> Result<ProcessReport> {
-    atomic::create_dir(out)?;
     let mut timings = Timings::default();
-    let mut files = Vec::new();
-    let mut solve_opts = opts.solve.clone();
-    let (lights, calibration) = match (&input.lights, opts.force_calibrate) {
-        (Some(l), false) => (l.clone(), None),
-        _ => {
-            let t = Instant::now();
-            let cal = calibrate_to(&input.stack, &opts.calib, out)?;
-            timings.calibrate = Some(t.elapsed().as_secs_f64());
-            files.extend(["lights.json", "lights.lp", "spheres.json", "calib-overlay.png"].map(String::from));
-            // The spheres are not part of the object.
-            solve_opts.exclude.extend(cal.spheres.mirrors.iter().map(|m| m.circle));
-            solve_opts.exclude.extend(cal.spheres.white.iter().map(|m| m.circle));
-            (cal.lights.clone(), Some(cal))
-        }
-    };
-    if calibration.is_none() {
-        write_lights(&lights, out)?;
-        files.extend(["lights.json", "lights.lp"].map(String::from));
+    let t = Instant::now();
+    let lit = lights_stage(&input.stack, input.lights.as_ref(), &opts.lights, out)?;
+    if lit.calibration.is_some() {
+        timings.calibrate = Some(t.elapsed().as_secs_f64());
     }
+    let mut files = lit.files;
+    let mut solve_opts = opts.solve.clone();
+    solve_opts.exclude.extend(lit.exclude);
+    let solved = solve_stage(&input.stack, &lit.lights, &solve_opts)?;
+    timings.solve = solved.solve_s;
+    timings.edges = solved.edges_s;
     let t = Instant::now();
-    let (mut rgbn, stats) = ps::solve(&input.stack, &lights, None, &solve_opts)?;
-    timings.solve = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    rgbn.edges = Some(ps::edges::depth_edges(
-        &input.stack,
-        &lights,
-        &rgbn.mask,
-        &ps::edges::EdgeOptions::default(),
-    )?);
-    timings.edges = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    files.extend(write_rgbn(&rgbn, out)?);
+    files.extend(write_rgbn(&solved.rgbn, out)?);
     timings.write = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let styles: Vec<&str> = if opts.styles.is_empty() {
-        render::DEFAULT_STYLES.to_vec()
-    } else {
-        opts.styles.iter().map(String::as_str).collect()
-    };
-    files.extend(render_styles(&rgbn, &styles, &opts.render, out)?);
+    files.extend(render_styles(&solved.rgbn, &styles_or_default(&opts.styles), &opts.render, out)?);
     timings.render = t.elapsed().as_secs_f64();
     Ok(ProcessReport {
-        calibrated: calibration.is_some(),
-        lights: lights.len(),
-        solve: stats,
+        calibrated: lit.calibration.is_some(),
+        lights: lit.lights.len(),
+        solve: solved.stats,
         files,
         timings_s: timings,
-        rgbn,
-        lights_used: lights,
-        calibration,
+        rgbn: solved.rgbn,
+        lights_used: lit.lights,
+        calibration: lit.calibration,
     })
 }

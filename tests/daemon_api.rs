@@ -190,7 +190,7 @@ fn a_session_runs_to_completion_over_http_and_writes_every_output() {
 }
 
 #[test]
-fn replay_of_a_recorded_session_gives_the_same_normals_as_rgbn_solve() {
+fn replay_of_a_recorded_folder_writes_the_bytes_rgbn_process_writes() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("root");
     std::fs::create_dir_all(&root).unwrap();
@@ -229,11 +229,23 @@ fn replay_of_a_recorded_session_gives_the_same_normals_as_rgbn_solve() {
     assert_eq!(a.normal, b.normal, "replay normals differ from rgbn solve");
     assert_eq!(a.mask, b.mask);
 
-    let processed = dir.path().join("processed");
-    rgbn_json(&["process", raw.to_str().unwrap(), "--out", processed.to_str().unwrap()]);
-    let a = exr_io::read_rgbn(&root.join("rp-raw/results/rgbn.exr")).unwrap();
-    let b = exr_io::read_rgbn(&processed.join("rgbn.exr")).unwrap();
-    assert_eq!(a.normal, b.normal, "calibrating replay differs from rgbn process");
+    // `rgbn process` of each folder writes the bytes the daemon's replay wrote, file for
+    // file (the daemon adds only its report.json).
+    for (session, folder) in [("rp", &rec), ("rp-raw", &raw)] {
+        let processed = dir.path().join(format!("processed-{session}"));
+        rgbn_json(&["process", folder.to_str().unwrap(), "--out", processed.to_str().unwrap(), "--styles", "toon"]);
+        let ours = tree(&processed);
+        let theirs: std::collections::BTreeMap<String, Vec<u8>> = tree(&root.join(session).join("results")).into_iter().collect();
+        assert!(ours.len() >= 8, "{session}: process wrote only {} files", ours.len());
+        for (name, bytes) in &ours {
+            let Some(replayed) = theirs.get(name) else {
+                panic!("{session}: the replay has no {name}");
+            };
+            assert!(replayed == bytes, "{session}: {name} differs between the replay and rgbn process");
+        }
+        let extra: Vec<&String> = theirs.keys().filter(|k| !ours.iter().any(|(n, _)| n == *k)).collect();
+        assert_eq!(extra, ["report.json"], "{session}: files only the replay wrote");
+    }
     // The recordings themselves are untouched by a replay.
     assert!(!rec.join("results").exists());
 }

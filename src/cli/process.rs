@@ -7,7 +7,7 @@ use anyhow::Context as _;
 use clap::Args;
 use serde_json::json;
 
-use rgbn::pipeline::{self, ProcessOptions};
+use rgbn::pipeline::{self, LightsPlan, ProcessOptions};
 use rgbn::ps::{Method, SolveOptions};
 use rgbn::stack::input;
 
@@ -42,12 +42,15 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<serde_json::Value> {
     let inp = input::load(&args.input.input, &args.input.options())?;
     let load_s = t.elapsed().as_secs_f64();
     let opts = ProcessOptions {
-        calib: args.calib.options(args.input.options().load)?,
+        lights: LightsPlan {
+            calib: args.calib.options(args.input.options().load)?,
+            dome_channels: None,
+            force_calibrate: args.calibrate,
+        },
         solve: SolveOptions {
             method,
             ..Default::default()
         },
-        force_calibrate: args.calibrate,
         styles: args.styles.clone(),
         render: Default::default(),
     };

@@ -8,7 +8,7 @@ use clap::Args;
 use serde_json::json;
 
 use rgbn::calib::dome::DomeFile;
-use rgbn::ps::edges::{self, EdgeOptions};
+use rgbn::pipeline;
 use rgbn::ps::{self, Method, NearMode, SolveOptions};
 use rgbn::stack::input;
 
@@ -68,11 +68,9 @@ pub fn run(args: &SolveArgs) -> anyhow::Result<serde_json::Value> {
         }
         None => None,
     };
-    let t = Instant::now();
-    let (mut rgbn, stats) = ps::solve(
+    let solved = pipeline::solve_stage(
         &inp.stack,
         &lights,
-        None,
         &SolveOptions {
             method,
             near: if args.directional {
@@ -83,18 +81,10 @@ pub fn run(args: &SolveArgs) -> anyhow::Result<serde_json::Value> {
             ..Default::default()
         },
     )?;
-    let solve_s = t.elapsed().as_secs_f64();
+    let (rgbn, stats) = (solved.rgbn, solved.stats);
     let t = Instant::now();
-    rgbn.edges = Some(edges::depth_edges(
-        &inp.stack,
-        &lights,
-        &rgbn.mask,
-        &EdgeOptions::default(),
-    )?);
-    let edges_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let mut files = rgbn::pipeline::write_rgbn(&rgbn, &args.out)?;
-    rgbn::pipeline::write_lights(&lights, &args.out)?;
+    let mut files = pipeline::write_rgbn(&rgbn, &args.out)?;
+    pipeline::write_lights(&lights, &args.out)?;
     files.extend(["lights.json".to_string(), "lights.lp".to_string()]);
     let write_s = t.elapsed().as_secs_f64();
     let mae = truth.map(|n| {
@@ -117,7 +107,7 @@ pub fn run(args: &SolveArgs) -> anyhow::Result<serde_json::Value> {
         "reweighted_pixels": stats.reweighted,
         "repaired_pixels": stats.repaired,
         "mean_irls_iterations": stats.mean_iterations,
-        "timings_s": {"load": load_s, "solve": solve_s, "edges": edges_s, "write": write_s},
-        "ns_per_sample": solve_s * 1e9 / (stats.pixels as f64 * stats.lights as f64),
+        "timings_s": {"load": load_s, "solve": solved.solve_s, "edges": solved.edges_s, "write": write_s},
+        "ns_per_sample": solved.solve_s * 1e9 / (stats.pixels as f64 * stats.lights as f64),
     }))
 }

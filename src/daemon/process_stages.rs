@@ -1,10 +1,9 @@
 //! The processing stages: calibrate (load the stack, find its lights), solve (normals
 //! and depth edges), render.
 //!
-//! They call the same library functions as `rgbn process`, in the same order and with
-//! the same choices (the input's own lights win; otherwise the dome file; otherwise the
-//! spheres, which are then left out of the solve), so a replayed session gives what the
-//! command line gives. Every output is written atomically, and a session counts as done
+//! They call the stage functions of [`pipeline`] that `rgbn process` calls, with the
+//! same rule for where the lights come from ([`pipeline::lights_stage`]), so a replayed
+//! folder gives the bytes the command line gives. Every output is written atomically, and a session counts as done
 //! only once its record says so, after the last style is written: a crash mid-way simply
 //! runs the stages again on resume.
 
@@ -19,12 +18,10 @@ use super::names;
 use super::record::{error_line, Source, State};
 use super::stages::{AliveGuard, Msg, Renderable, Solvable};
 use super::state::{Daemon, Job};
-use crate::stack::{LightSource, Lights};
-use crate::ps::edges::{self, EdgeOptions};
-use crate::ps::{self, Method, SolveOptions};
+use crate::pipeline::LightsPlan;
+use crate::ps::{Method, SolveOptions};
 use crate::render::RenderOptions;
 use crate::stack::input::{self, InputOptions};
-use crate::stack::Stack;
 use crate::{atomic, pipeline, Error, Result};
 
 /// Load and calibrate captured sessions (from the preview stage) and replays.
@@ -63,31 +60,6 @@ pub fn calibrate(
     }
 }
 
-/// The lights of a captured stack from the per-channel dome file.
-fn dome_lights(stack: &Stack, dome: &Lights) -> Result<Lights> {
-    let lights = stack
-        .frames
-        .iter()
-        .enumerate()
-        .map(|(k, f)| {
-            let ch = f
-                .meta
-                .light_id
-                .ok_or_else(|| Error::Invalid(format!("frame {} has no dome channel", f.meta.file)))?;
-            let mut l = dome
-                .lights
-                .get(ch)
-                .cloned()
-                .ok_or_else(|| Error::Invalid(format!("the dome file has no channel {ch}")))?;
-            l.id = k;
-            l.file = f.meta.file.clone();
-            l.source = LightSource::Dome;
-            Ok(l)
-        })
-        .collect::<Result<Vec<_>>>()?;
-    Ok(Lights { lights })
-}
-
 fn calibrate_one(d: &Daemon, cal: &StationCalibration, job: &Arc<Job>) -> Result<Solvable> {
     let input_dir = match &job.source {
         Source::Capture { .. } => d.capture_dir(&job.name),
@@ -104,36 +76,29 @@ fn calibrate_one(d: &Daemon, cal: &StationCalibration, job: &Arc<Job>) -> Result
     }
     let t = Instant::now();
     let method = Method::parse(&d.config.calibration.method).unwrap_or_default();
+    let plan = LightsPlan {
+        calib: cal.calib.clone(),
+        // A captured session's frames record their dome channel; a replayed folder may
+        // come from any dome, so only its own lights or its spheres count.
+        dome_channels: match job.source {
+            Source::Capture { .. } => cal.dome.clone(),
+            Source::Replay { .. } => None,
+        },
+        force_calibrate: false,
+    };
+    let lit = pipeline::lights_stage(&input.stack, input.lights.as_ref(), &plan, &out)?;
     let mut solve = SolveOptions {
         method,
         ..Default::default()
     };
-    let mut files: Vec<String> = ["lights.json", "lights.lp"].map(String::from).to_vec();
-    let lights = match (&input.lights, &cal.dome, &job.source) {
-        (Some(l), _, _) => {
-            pipeline::write_lights(l, &out)?;
-            l.clone()
-        }
-        (None, Some(dome), Source::Capture { .. }) => {
-            let l = dome_lights(&input.stack, dome)?;
-            pipeline::write_lights(&l, &out)?;
-            l
-        }
-        _ => {
-            let c = pipeline::calibrate_to(&input.stack, &cal.calib, &out)?;
-            files.extend(["spheres.json", "calib-overlay.png"].map(String::from));
-            solve.exclude.extend(c.spheres.mirrors.iter().map(|m| m.circle));
-            solve.exclude.extend(c.spheres.white.iter().map(|m| m.circle));
-            c.lights
-        }
-    };
+    solve.exclude.extend(lit.exclude);
     d.timing(job, "calibrate", t.elapsed().as_secs_f64());
     Ok(Solvable {
         job: job.clone(),
         stack: input.stack,
-        lights,
+        lights: lit.lights,
         solve,
-        files,
+        files: lit.files,
     })
 }
 
@@ -158,31 +123,21 @@ pub fn solve(d: &Arc<Daemon>, rx: &Receiver<Solvable>, out: &Sender<Renderable>)
 }
 
 fn solve_one(d: &Daemon, w: Solvable) -> Result<Renderable> {
-    let t = Instant::now();
-    let (mut rgbn, stats) = ps::solve(&w.stack, &w.lights, None, &w.solve)?;
-    d.timing(&w.job, "solve", t.elapsed().as_secs_f64());
-    if w.job.cancelled() {
-        return Err(Error::Cancelled);
-    }
-    let t = Instant::now();
-    rgbn.edges = Some(edges::depth_edges(
-        &w.stack,
-        &w.lights,
-        &rgbn.mask,
-        &EdgeOptions::default(),
-    )?);
-    d.timing(&w.job, "edges", t.elapsed().as_secs_f64());
+    let solved = pipeline::solve_stage(&w.stack, &w.lights, &w.solve)?;
+    d.timing(&w.job, "solve", solved.solve_s);
+    d.timing(&w.job, "edges", solved.edges_s);
     drop(w.stack);
     if w.job.cancelled() {
         return Err(Error::Cancelled);
     }
     let t = Instant::now();
     let mut files = w.files;
-    files.extend(pipeline::write_rgbn(&rgbn, &d.results_dir(&w.job.name))?);
+    files.extend(pipeline::write_rgbn(&solved.rgbn, &d.results_dir(&w.job.name))?);
     d.timing(&w.job, "write", t.elapsed().as_secs_f64());
+    let stats = solved.stats;
     Ok(Renderable {
         job: w.job,
-        rgbn,
+        rgbn: solved.rgbn,
         files,
         report: json!({"lights": stats.lights, "pixels": stats.pixels, "solved_pixels": stats.solved}),
     })

@@ -58,6 +58,31 @@ pub struct Lights {
 }
 
 impl Lights {
+    /// Per-frame lights for `frames` from these per-channel lights (a dome file's): frame
+    /// `k` gets the light of the dome channel it was captured under.
+    pub fn for_channels_of(&self, frames: &[super::Frame]) -> Result<Lights> {
+        let lights = frames
+            .iter()
+            .enumerate()
+            .map(|(k, f)| {
+                let ch = f
+                    .meta
+                    .light_id
+                    .ok_or_else(|| Error::Invalid(format!("frame {} has no dome channel", f.meta.file)))?;
+                let mut l = self
+                    .lights
+                    .get(ch)
+                    .cloned()
+                    .ok_or_else(|| Error::Invalid(format!("the dome file has no channel {ch}")))?;
+                l.id = k;
+                l.file = f.meta.file.clone();
+                l.source = LightSource::Dome;
+                Ok(l)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Lights { lights })
+    }
+
     pub fn len(&self) -> usize {
         self.lights.len()
     }
