@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """The speed bar's reference: a vectorised numpy trimmed least squares on a session.
 
-Issue 4 asks `robust` to be at least 50x faster than "a vectorised numpy trimmed-LS on
-the same stack". This is that reference, written the way one would in numpy: every
+The bar: `robust` is at least 50x faster than "a vectorised numpy trimmed-LS on the
+same stack". This is that reference, written the way one would in numpy: every
 frame over its light's RGB intensity, BT.601 grey (float32), per pixel the lights
 sorted by grey, the darkest quarter (shadows) and the brightest tenth (highlights)
 dropped, and the normal equations of the rest formed for all pixels at once as two

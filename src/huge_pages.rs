@@ -11,10 +11,10 @@
 //! Most kernels (and this machine: `/sys/kernel/mm/transparent_hugepage/enabled` is
 //! `madvise`) give huge pages only where the program asks for them with
 //! `madvise(MADV_HUGEPAGE)`, and only for whole aligned 2 MiB pages inside the mapping.
-//! Until session 16 this allocator advised the blocks the system allocator returned:
-//! their unaligned head and tail (up to 2 MiB each) and every block under 4 MiB stayed
-//! in small pages. At 1024×768 that was a fifth of the RGBN output (mask, inliers,
-//! confidence), and faulting it cost a fifth of `ls`'s CPU time.
+//! Advising the blocks the system allocator returns is not enough: their unaligned head
+//! and tail (up to 2 MiB each) and every block under 4 MiB stay in small pages. At
+//! 1024×768 that is a fifth of the RGBN output (mask, inliers, confidence), and
+//! faulting it costs a fifth of `ls`'s CPU time.
 //!
 //! So on Linux a block of at least [`MAP_BYTES`] is mapped here, on its own, in whole
 //! huge pages advised before anyone writes to it. The block starts a few KiB into its

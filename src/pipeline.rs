@@ -11,12 +11,12 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::calib::{self, overlay, CalibOptions, Calibration};
+use crate::geom::Circle;
 use crate::ps::{self, SolveOptions, SolveStats};
 use crate::render::{self, RenderOptions};
 use crate::rgbn::{exr_io, png_out, Rgbn};
 use crate::stack::input::Input;
 use crate::stack::{Lights, Stack};
-use crate::geom::Circle;
 use crate::{atomic, Result};
 
 /// Wall time of each stage, in seconds.
@@ -230,7 +230,12 @@ pub fn process(input: &Input, opts: &ProcessOptions, out: &Path) -> Result<Proce
     files.extend(write_rgbn(&solved.rgbn, out)?);
     timings.write = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    files.extend(render_styles(&solved.rgbn, &styles_or_default(&opts.styles), &opts.render, out)?);
+    files.extend(render_styles(
+        &solved.rgbn,
+        &styles_or_default(&opts.styles),
+        &opts.render,
+        out,
+    )?);
     timings.render = t.elapsed().as_secs_f64();
     Ok(ProcessReport {
         calibrated: lit.calibration.is_some(),

@@ -1,4 +1,4 @@
-//! Light calibration against the simulator's ground truth: the bars on the
+//! Light calibration against the simulator's ground truth: the accuracy bars on the
 //! calibration scene (orthographic and off-axis pinhole), real-photograph degradations,
 //! near-light triangulation with two mirrors, white-only directions, and refusals.
 
@@ -76,7 +76,7 @@ fn report(name: &str, e: &Errors) {
     );
 }
 
-/// The bars: direction mean ≤ 0.3°, max ≤ 1°; RGB intensity ≤ 2%; sphere
+/// The accuracy bars: direction mean ≤ 0.3°, max ≤ 1°; RGB intensity ≤ 2%; sphere
 /// centre ≤ 0.5 px, radius ≤ 0.5%; both spheres found automatically.
 fn assert_bars(e: &Errors, lights: usize) {
     assert_eq!(e.light.matched, lights);
@@ -210,7 +210,7 @@ fn position_errors(
 
 #[test]
 fn large_sphere_in_a_degraded_jpeg_is_well_within_the_photograph_target() {
-    // A 1024x768 frame puts a 154 px radius mirror in view: the real-photograph
+    // A 1024x768 frame puts a 154 px radius mirror in view: the real-photograph
     // target is 0.7° mean with automatic detection.
     let cfg = SimConfig {
         width: 1024,

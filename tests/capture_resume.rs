@@ -3,8 +3,8 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::capture::{self, CaptureOptions};
+use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::sim::dome::SimDome;
 use rgbn::sim::{render, SimConfig, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
@@ -25,7 +25,6 @@ fn opts(cfg: &SimConfig) -> CaptureOptions {
     CaptureOptions {
         name: "t".into(),
         plan: CapturePlan::all_lights(cfg.lights, BASE_EXPOSURE_US),
-        progress: false,
         extra: Default::default(),
     }
 }

@@ -233,15 +233,26 @@ fn replay_of_a_recorded_folder_writes_the_bytes_rgbn_process_writes() {
     // file (the daemon adds only its report.json).
     for (session, folder) in [("rp", &rec), ("rp-raw", &raw)] {
         let processed = dir.path().join(format!("processed-{session}"));
-        rgbn_json(&["process", folder.to_str().unwrap(), "--out", processed.to_str().unwrap(), "--styles", "toon"]);
+        rgbn_json(&[
+            "process",
+            folder.to_str().unwrap(),
+            "--out",
+            processed.to_str().unwrap(),
+            "--styles",
+            "toon",
+        ]);
         let ours = tree(&processed);
-        let theirs: std::collections::BTreeMap<String, Vec<u8>> = tree(&root.join(session).join("results")).into_iter().collect();
+        let theirs: std::collections::BTreeMap<String, Vec<u8>> =
+            tree(&root.join(session).join("results")).into_iter().collect();
         assert!(ours.len() >= 8, "{session}: process wrote only {} files", ours.len());
         for (name, bytes) in &ours {
             let Some(replayed) = theirs.get(name) else {
                 panic!("{session}: the replay has no {name}");
             };
-            assert!(replayed == bytes, "{session}: {name} differs between the replay and rgbn process");
+            assert!(
+                replayed == bytes,
+                "{session}: {name} differs between the replay and rgbn process"
+            );
         }
         let extra: Vec<&String> = theirs.keys().filter(|k| !ours.iter().any(|(n, _)| n == *k)).collect();
         assert_eq!(extra, ["report.json"], "{session}: files only the replay wrote");

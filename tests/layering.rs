@@ -11,8 +11,7 @@ struct Rules {
 }
 
 fn rules() -> Rules {
-    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("layers.toml"))
-        .expect("layers.toml");
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("layers.toml")).expect("layers.toml");
     let value: toml::Table = text.parse().expect("layers.toml parses");
     let names = |v: &toml::Value| -> BTreeSet<String> {
         v.as_array()
@@ -160,7 +159,10 @@ fn every_module_names_only_the_layers_below_it() {
     let mut wrong = Vec::new();
     for (top, path) in library_files() {
         let Some(allowed) = rules.allowed.get(&top) else {
-            wrong.push(format!("{}: module `{top}` has no entry in layers.toml", path.display()));
+            wrong.push(format!(
+                "{}: module `{top}` has no entry in layers.toml",
+                path.display()
+            ));
             continue;
         };
         let text = std::fs::read_to_string(&path).expect("read source");
@@ -174,12 +176,20 @@ fn every_module_names_only_the_layers_below_it() {
             previous = line;
             for name in named_modules(&code_of(line)) {
                 // `crate::Error` and `crate::Result` are the crate root's re-exports of `error`.
-                let name = if matches!(name.as_str(), "Error" | "Result") { "error".to_string() } else { name };
+                let name = if matches!(name.as_str(), "Error" | "Result") {
+                    "error".to_string()
+                } else {
+                    name
+                };
                 if name == top {
                     continue;
                 }
                 if !rules.allowed.contains_key(&name) {
-                    wrong.push(format!("{}:{}: `{top}` names `{name}`, which layers.toml does not list", path.display(), number + 1));
+                    wrong.push(format!(
+                        "{}:{}: `{top}` names `{name}`, which layers.toml does not list",
+                        path.display(),
+                        number + 1
+                    ));
                     continue;
                 }
                 if allowed.contains(&name) || in_test_module && rules.in_tests.contains(&name) {
@@ -193,19 +203,19 @@ fn every_module_names_only_the_layers_below_it() {
             }
         }
     }
-    assert!(wrong.is_empty(), "{} arrows break the layers:\n{}", wrong.len(), wrong.join("\n"));
+    assert!(
+        wrong.is_empty(),
+        "{} arrows break the layers:\n{}",
+        wrong.len(),
+        wrong.join("\n")
+    );
 }
 
 #[test]
 fn the_rules_have_no_circle() {
     let rules = rules();
     // Depth-first search for a cycle through the allowed arrows.
-    fn visit(
-        node: &str,
-        rules: &Rules,
-        path: &mut Vec<String>,
-        done: &mut BTreeSet<String>,
-    ) -> Option<String> {
+    fn visit(node: &str, rules: &Rules, path: &mut Vec<String>, done: &mut BTreeSet<String>) -> Option<String> {
         if let Some(start) = path.iter().position(|p| p == node) {
             return Some(format!("{} -> {node}", path[start..].join(" -> ")));
         }
@@ -214,7 +224,10 @@ fn the_rules_have_no_circle() {
         }
         path.push(node.to_string());
         for next in rules.allowed.get(node).into_iter().flatten() {
-            assert!(rules.allowed.contains_key(next), "layers.toml: `{node}` allows unknown `{next}`");
+            assert!(
+                rules.allowed.contains_key(next),
+                "layers.toml: `{node}` allows unknown `{next}`"
+            );
             if let Some(cycle) = visit(next, rules, path, done) {
                 return Some(cycle);
             }
@@ -233,9 +246,15 @@ fn the_rules_have_no_circle() {
 
 #[test]
 fn the_checker_sees_groups_and_skips_macros_and_strings() {
-    assert_eq!(named_modules("use crate::{calib::Lights, ps::{a, b}, self};"), ["calib", "ps"]);
+    assert_eq!(
+        named_modules("use crate::{calib::Lights, ps::{a, b}, self};"),
+        ["calib", "ps"]
+    );
     assert_eq!(named_modules("crate::style_params! { x }"), Vec::<String>::new());
-    assert_eq!(named_modules(&code_of(r#"let s = "crate::daemon"; // crate::sim"#)), Vec::<String>::new());
+    assert_eq!(
+        named_modules(&code_of(r#"let s = "crate::daemon"; // crate::sim"#)),
+        Vec::<String>::new()
+    );
     assert_eq!(named_modules("f(crate::geom::dot(a, b), $crate::x)"), ["geom"]);
 }
 
@@ -244,9 +263,16 @@ fn the_rules_name_exactly_the_crates_modules() {
     let lib = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/lib.rs")).expect("read lib.rs");
     let declared: BTreeSet<String> = lib
         .lines()
-        .filter_map(|l| l.trim().strip_prefix("pub mod ").or_else(|| l.trim().strip_prefix("mod ")))
+        .filter_map(|l| {
+            l.trim()
+                .strip_prefix("pub mod ")
+                .or_else(|| l.trim().strip_prefix("mod "))
+        })
         .map(|l| l.trim_end_matches(';').to_string())
         .collect();
     let listed: BTreeSet<String> = rules().allowed.keys().cloned().collect();
-    assert_eq!(declared, listed, "layers.toml's [modules] and src/lib.rs's modules differ");
+    assert_eq!(
+        declared, listed,
+        "layers.toml's [modules] and src/lib.rs's modules differ"
+    );
 }

@@ -1,15 +1,15 @@
-//! The solver issue's bars on the simulator, in-process (frames rendered straight into a
+//! The solver's accuracy bars on the simulator, in-process (frames rendered straight into a
 //! stack, true lights, no calibration in the way): robust vs ls accuracy away from depth
 //! edges, depth-edge F1 and occluder direction, near lights beating directional ones,
 //! and `ls` being exactly the DiLiGenT baseline arithmetic.
 
 mod common;
 
-use rgbn::stack::Lights;
 use rgbn::geom;
 use rgbn::ps::{self, edge_eval, edges, Method, NearMode, SolveOptions};
 use rgbn::rgbn::Rgbn;
 use rgbn::sim::{eval, frames, truth, LightRig, SimConfig, SimWorld};
+use rgbn::stack::Lights;
 use rgbn::stack::Stack;
 
 /// Render every light of `cfg`, dark-subtracted, with the true lights.
@@ -22,7 +22,7 @@ fn render(cfg: SimConfig) -> (Stack, Lights, Rgbn) {
 fn error_away_from_edges(est: &Rgbn, t: &Rgbn) -> eval::NormalError {
     let e = t.edges.as_ref().unwrap();
     let m = eval::away_from_edges(&t.mask, e, t.width, t.height, 2);
-    eval::normal_error(est, t, &m)
+    eval::normal_error(est, &t.normal, &m)
 }
 
 fn solve(stack: &Stack, lights: &Lights, method: Method, near: NearMode) -> Rgbn {

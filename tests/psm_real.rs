@@ -6,9 +6,9 @@ use rgbn::calib::outline;
 use rgbn::calib::view::ViewModel;
 use rgbn::calib::{self, CalibOptions, Calibration, SphereSpec};
 use rgbn::geom;
+use rgbn::geom::Circle;
 use rgbn::ps::{self, SolveOptions};
 use rgbn::rgbn::Rgbn;
-use rgbn::geom::Circle;
 use rgbn::stack::input::{self, InputOptions};
 use rgbn::stack::{image_io, Stack};
 
@@ -143,7 +143,7 @@ fn chrome_calibration_solves_the_gray_sphere() {
             "gray with chrome-calibrated lights ({}): {err:.2}° over {n} px; grey sphere's own fit differs by {white_mean:.2}° mean, {white_max:.2}° max",
             if with_mask { "mirror from its mask" } else { "mirror found automatically" }
         );
-        // Not the 2.0°: see docs/calibration.md, "The psmImages grey sphere".
+        // Not the 2.0° target: see docs/calibration.md, "The psmImages grey sphere".
         // Even lights optimised against this very metric reach only about 2.1°.
         assert!(err <= 4.3, "mean error {err}");
         assert!(white_mean <= 2.7, "white fit disagrees by {white_mean}°");

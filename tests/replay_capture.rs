@@ -5,9 +5,9 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use rgbn::camera::replay::ReplayCamera;
-use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::camera::Camera;
 use rgbn::capture::{self, CaptureOptions};
+use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::sim::dome::SimDome;
 use rgbn::sim::{SimConfig, SimWorld};
 use rgbn::stack::manifest::{CapturePlan, Manifest};
@@ -26,7 +26,6 @@ fn opts(cfg: &SimConfig) -> CaptureOptions {
     CaptureOptions {
         name: "replay".into(),
         plan: CapturePlan::all_lights(cfg.lights, BASE_EXPOSURE_US),
-        progress: false,
         extra: Default::default(),
     }
 }

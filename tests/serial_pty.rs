@@ -9,13 +9,13 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use rgbn::sim::camera::SimCamera;
 use rgbn::capture::{self, CaptureOptions, CaptureReport};
 use rgbn::dome::pty_sim::{PtySim, PtySimOptions};
 use rgbn::dome::serial::{SerialDome, SerialOptions};
-use rgbn::sim::dome::SimDome;
 use rgbn::dome::Dome;
 use rgbn::error::DeviceErrorKind;
+use rgbn::sim::camera::SimCamera;
+use rgbn::sim::dome::SimDome;
 use rgbn::sim::render::read_signature;
 use rgbn::sim::{SimConfig, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
@@ -278,7 +278,6 @@ fn capture_into(dome: &mut dyn Dome, world: Arc<SimWorld>, dir: &Path) -> Captur
     let opts = CaptureOptions {
         name: "pty".into(),
         plan: CapturePlan::all_lights(64, 10_000),
-        progress: false,
         extra: serde_json::Map::new(),
     };
     capture::run(&mut camera, dome, dir, &opts, &AtomicBool::new(false), &mut |_| {})

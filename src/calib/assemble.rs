@@ -8,11 +8,10 @@ use serde_json::{json, Map, Value};
 use super::highlight::{self, Highlight};
 use super::near::{self, MirrorGeom};
 use super::view::ViewModel;
-use super::{
-    stats, white, CalibOptions, Calibration, Resolved, SphereOrigins, SpheresReport};
-use crate::stack::{Light, LightSource, Lights};
+use super::{stats, white, CalibOptions, Calibration, Resolved, SphereOrigins, SpheresReport};
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
+use crate::stack::{Light, LightSource, Lights};
 use crate::{Error, Result};
 
 pub(super) fn lights(

@@ -17,8 +17,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::stack::{Light, LightSource, Lights};
 use crate::geom::{self, Vec3};
+use crate::stack::{Light, LightSource, Lights};
 use crate::{Error, Result};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -20,8 +20,8 @@ use serde::Serialize;
 
 use super::stats::{self, grey};
 use super::view::ViewModel;
-use crate::geom::{self, Vec3};
 use crate::geom::Circle;
+use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 
 /// A rival blob at least this strong (energy relative to the chosen one) makes the frame ambiguous.

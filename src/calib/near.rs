@@ -17,8 +17,8 @@
 use serde::Serialize;
 
 use super::view::ViewModel;
-use crate::geom::{self, Vec3};
 use crate::geom::Circle;
+use crate::geom::{self, Vec3};
 
 /// A triangulated light position.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

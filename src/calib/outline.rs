@@ -8,8 +8,8 @@
 //! shadow, a highlight touching the rim) by the median absolute residual.
 
 use super::view::{Cone, ViewModel};
-use crate::geom::{self, Vec3};
 use crate::geom::Circle;
+use crate::geom::{self, Vec3};
 use crate::stack::Mask;
 
 /// Least-squares circle through points (Kåsa fit followed by Gauss–Newton on the geometric error).

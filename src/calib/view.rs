@@ -13,8 +13,8 @@
 //! `cos α = -d_z` and the half-angle `β` the sphere subtends, `sin β = r · cos α / f`.
 //! Under orthography it is simply the outline.
 
-use crate::geom::{self, Vec3};
 use crate::geom::Circle;
+use crate::geom::{self, Vec3};
 
 /// The camera model used to interpret sphere pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]

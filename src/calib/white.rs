@@ -13,8 +13,8 @@ use serde::Serialize;
 
 use super::stats::grey;
 use super::view::ViewModel;
-use crate::geom::{self, Vec3};
 use crate::geom::Circle;
+use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 
 /// Only pixels inside this fraction of the radius (the rim is blurred and foreshortened).

@@ -14,7 +14,6 @@ pub use crate::stack::devices::CameraInfo;
 use crate::stack::Image16;
 use crate::Result;
 
-
 /// One delivered frame.
 #[derive(Debug, Clone)]
 pub struct Grab {

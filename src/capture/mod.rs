@@ -26,8 +26,6 @@ use crate::{Error, Result};
 pub struct CaptureOptions {
     pub name: String,
     pub plan: CapturePlan,
-    /// Show a progress bar on stderr.
-    pub progress: bool,
     /// Facts to record in the manifest (`extra`).
     pub extra: serde_json::Map<String, serde_json::Value>,
 }
@@ -37,6 +35,8 @@ pub struct CaptureOptions {
 pub struct FrameEvent<'a> {
     pub slot: usize,
     pub total: usize,
+    /// Frames in the session now, this one and those of an earlier run included.
+    pub landed: usize,
     pub meta: &'a FrameMeta,
     pub image: &'a Image16,
     pub check: &'a FrameCheck,
@@ -152,15 +152,6 @@ pub fn run(
     let mut writer = SessionWriter::open(dir, &manifest)?;
     let total = opts.plan.lights.len() + usize::from(opts.plan.dark_frame);
     let resumed = writer.entries().len();
-    let bar = opts.progress.then(|| {
-        let b = indicatif::ProgressBar::new(total as u64);
-        b.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} capture [{bar:30}] {pos}/{len} frames, eta {eta} {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b.set_position(resumed as u64);
-        b
-    });
     let mut retries = 0;
     let mut checks = Vec::new();
     let result = (|| {
@@ -221,22 +212,17 @@ pub fn run(
             on_frame(&FrameEvent {
                 slot,
                 total,
+                landed: writer.entries().len(),
                 meta: &meta,
                 image: &grab.image,
                 check: &chk,
             });
             checks.push(chk);
-            if let Some(b) = &bar {
-                b.inc(1);
-            }
         }
         Ok(())
     })();
     // Whatever happened, leave the lights off.
     let off = dome.all_off();
-    if let Some(b) = &bar {
-        b.finish_and_clear();
-    }
     result?;
     off?;
     writer.finish()?;

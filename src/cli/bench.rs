@@ -181,7 +181,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<serde_json::Value> {
                         let q = &mut quality[i];
                         q.insert(
                             format!("{name}_normal_mae_deg"),
-                            ps::mean_angular_error(&rgbn, &truth, &every).into(),
+                            ::rgbn::rgbn::accuracy::normal_error(&rgbn, &truth, &every)
+                                .mean_deg
+                                .into(),
                         );
                         q.insert(
                             format!("{name}_reweighted_fraction"),

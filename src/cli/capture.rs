@@ -55,7 +55,6 @@ pub fn run(args: &CaptureArgs, json: bool) -> anyhow::Result<serde_json::Value> 
     let opts = CaptureOptions {
         name: args.name.clone(),
         plan,
-        progress: !json,
         // Negotiated format and control read-backs of a real camera, as the driver set them.
         extra: dev
             .camera_settings
@@ -63,13 +62,14 @@ pub fn run(args: &CaptureArgs, json: bool) -> anyhow::Result<serde_json::Value> 
             .map(|s| serde_json::Map::from_iter([("camera_settings".to_string(), s)]))
             .unwrap_or_default(),
     };
+    let mut bar = super::progress::FrameBar::new(!json);
     let report = capture::run(
         dev.camera.as_mut(),
         dev.dome.as_mut(),
         &args.out,
         &opts,
         &AtomicBool::new(false),
-        &mut |_| {},
+        &mut |e| bar.on_frame(e),
     )?;
     if let Some(world) = &dev.world {
         if args.camera == "sim" {

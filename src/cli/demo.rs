@@ -58,9 +58,9 @@ pub fn run(args: &DemoArgs, json: bool) -> anyhow::Result<serde_json::Value> {
         truth_rgbn.height,
         EDGE_EXCLUSION_PX,
     );
-    let nerr = eval::normal_error(&res.rgbn, &truth_rgbn, &eval_mask);
+    let nerr = eval::normal_error(&res.rgbn, &truth_rgbn.normal, &eval_mask);
     let lerr = eval::light_error(&res.lights_used, &truth_lights);
-    // Depth edges against the truth, 1 px tolerance (the bar of the solver issue).
+    // Depth edges against the truth, 1 px tolerance (the solver's accuracy bar).
     let escore = res
         .rgbn
         .edges

@@ -9,6 +9,7 @@ pub mod demo;
 pub mod devices;
 pub mod dome_sim;
 pub mod process;
+pub mod progress;
 pub mod render;
 pub mod sim;
 pub mod solve;

@@ -8,8 +8,8 @@ use anyhow::{bail, Context as _};
 use clap::Args;
 use serde_json::json;
 
-use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::capture::{self, CaptureOptions};
+use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::sim::dome::SimDome;
 use rgbn::sim::{truth, Degrade, LightRig, Projection, SceneKind, SimConfig, SimExtras, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
@@ -151,10 +151,13 @@ pub fn capture_sim_with(
     let opts = CaptureOptions {
         name: "sim".into(),
         plan: CapturePlan::all_lights(cfg.lights, BASE_EXPOSURE_US),
-        progress,
         extra,
     };
-    let report = capture::run(&mut cam, &mut dome, out, &opts, &AtomicBool::new(false), &mut |_| {})?;
+    let mut bar = super::progress::FrameBar::new(progress);
+    let report = capture::run(&mut cam, &mut dome, out, &opts, &AtomicBool::new(false), &mut |e| {
+        bar.on_frame(e)
+    })?;
+    drop(bar);
     truth::write(&world, out)?;
     Ok((world, report))
 }

@@ -9,7 +9,7 @@ use serde_json::json;
 
 use rgbn::calib::dome::DomeFile;
 use rgbn::pipeline;
-use rgbn::ps::{self, Method, NearMode, SolveOptions};
+use rgbn::ps::{Method, NearMode, SolveOptions};
 use rgbn::stack::input;
 
 use super::InputArgs;
@@ -92,7 +92,7 @@ pub fn run(args: &SolveArgs) -> anyhow::Result<serde_json::Value> {
             Some(m) => m.data.clone(),
             None => n.iter().map(|v| v.iter().any(|c| *c != 0.0)).collect(),
         };
-        ps::mean_angular_error(&rgbn, &n, &mask)
+        ::rgbn::rgbn::accuracy::normal_error(&rgbn, &n, &mask).mean_deg
     });
     Ok(json!({
         "out": args.out,

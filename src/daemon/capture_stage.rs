@@ -88,7 +88,6 @@ fn capture_one(
     let opts = CaptureOptions {
         name: job.name.clone(),
         plan: plan.clone(),
-        progress: false,
         extra,
     };
     capture::run(

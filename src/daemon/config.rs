@@ -11,8 +11,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::sim::camera::BASE_EXPOSURE_US;
 use crate::render;
+use crate::sim::camera::BASE_EXPOSURE_US;
 use crate::sim::{LightRig, Projection, SceneKind, SimConfig};
 use crate::{Error, Result};
 

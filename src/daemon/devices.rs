@@ -13,13 +13,13 @@ use serde::{Deserialize, Serialize};
 use super::config::StationConfig;
 use crate::calib::view::ViewModel;
 use crate::calib::{CalibOptions, FoundSphere, SphereSpec};
-use crate::stack::Lights;
 use crate::camera::{Camera, CameraInfo};
 use crate::dome::{Dome, DomeInfo};
-use crate::geom::Vec3;
 use crate::geom::Circle;
+use crate::geom::Vec3;
 use crate::sim::SimWorld;
 use crate::stack::input;
+use crate::stack::Lights;
 use crate::{Error, Result};
 
 /// Devices as the capture stage drives them.

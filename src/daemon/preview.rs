@@ -5,11 +5,11 @@
 //! raw, the dark frame first), the calibration spheres left out (they are not the
 //! object), and an 8-bit PNG reduced to at most [`MAX_WIDTH`] columns for the browser.
 
-use crate::stack::{Light, LightSource};
+use crate::geom::Circle;
 use crate::geom::Vec3;
 use crate::ps::preview::IncrementalLs;
-use crate::geom::Circle;
 use crate::stack::Image16;
+use crate::stack::{Light, LightSource};
 use crate::Result;
 
 /// Widest preview PNG, in pixels.

@@ -21,10 +21,10 @@ use crossbeam_channel::{bounded, Receiver, Sender};
 
 use super::devices::{OwnedDevices, StationCalibration};
 use super::state::{Daemon, Job};
-use crate::stack::Lights;
 use crate::capture::FrameCheck;
 use crate::ps::SolveOptions;
 use crate::rgbn::Rgbn;
+use crate::stack::Lights;
 use crate::stack::{FrameMeta, Image16, Stack};
 use crate::Result;
 

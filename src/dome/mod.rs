@@ -9,7 +9,6 @@ pub mod serial;
 pub use crate::stack::devices::DomeInfo;
 use crate::Result;
 
-
 /// A set of lights the station can switch one at a time.
 pub trait Dome: Send {
     fn info(&self) -> DomeInfo;

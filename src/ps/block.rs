@@ -21,7 +21,6 @@
 //! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a
 //! run-time CPU check.
 
-use crate::cpu::avx2_available;
 use super::few_lit;
 use super::gather_lanes::GatherLights;
 #[cfg(target_arch = "x86_64")]
@@ -36,6 +35,7 @@ use super::passes::{base_pass, BaseConsts};
 use super::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, MIN_OFF_PLANE, SCALE_FLOOR};
 use super::row_out::RowOut;
 use super::tile::NearGeometry;
+use crate::cpu::avx2_available;
 pub use irls::IrlsPlanes;
 use irls::{irls_start, Reweight};
 
@@ -763,9 +763,9 @@ mod tests {
     use super::super::solve::{self, Pass};
     use super::super::tile::NearGeometry;
     use super::super::{light_rows, LightRows, Method};
-    use crate::sim::synth;
     use crate::geom;
     use crate::rgbn::Rgbn;
+    use crate::sim::synth;
     use crate::stack::Stack;
 
     /// The lane-wise solvers (AVX2 + FMA where the CPU has them, and the portable ones)

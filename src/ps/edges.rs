@@ -20,12 +20,12 @@
 
 use rayon::prelude::*;
 
-use crate::cpu::avx2_available;
 use super::kernel::LUMA;
 use super::lanes::{self, L};
 use super::lights::light_rows;
-use crate::stack::Lights;
+use crate::cpu::avx2_available;
 use crate::rgbn::DepthEdges;
+use crate::stack::Lights;
 use crate::stack::{Image16, Stack};
 use crate::{Error, Result};
 

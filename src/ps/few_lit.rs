@@ -5,8 +5,7 @@
 //! only the normal's two components in that plane.
 //!
 //! Lit samples alone cannot fix a normal when there are fewer than three, or when they
-//! all lie in one plane. Until session
-//! 20 the robust solver refused such pixels, which left holes inside the object on real
+//! all lie in one plane. Refusing such pixels leaves holes inside the object on real
 //! photographs: a band along the bottom of psmImages' rock (302 pixels), 95 on the horse,
 //! 37 on the grey sphere's rim. A shadowed sample still says something: the light does
 //! not reach the point, so under Lambert's law with attached shadows, n·l ≤ 0 (or a cast

@@ -1,5 +1,5 @@
 //! The per-lane 3x3 solves and unit normals between the lane-wise passes. They work in
-//! f32 lanes (until session 17 in f64); the scaled normals they hand on are kept in f64
+//! f32 lanes; the scaled normals they hand on are kept in f64
 //! lanes ([`D`]), where the IRLS measures how far they move.
 //!
 //! Each step is a fixed loop over the [`L`] lanes with no branch and no `Option` (and `&`,
@@ -37,7 +37,7 @@ impl Fit {
 
     /// The scaled normals as f32 lanes.
     #[inline(always)]
-    pub fn to_f32(&self) -> [V; 3] {
+    pub fn to_f32(self) -> [V; 3] {
         let mut v = [Z; 3];
         for a in 0..3 {
             for l in 0..L {

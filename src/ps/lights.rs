@@ -3,8 +3,8 @@
 //! kernel loop runs over whole chunks (padding lights have zero direction and are never
 //! usable, so they add nothing to any sum).
 
-use crate::stack::Lights;
 use crate::geom::{self, Vec3};
+use crate::stack::Lights;
 use crate::stack::Stack;
 use crate::{Error, Result};
 

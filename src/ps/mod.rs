@@ -34,10 +34,9 @@ use serde::{Deserialize, Serialize};
 
 pub use lights::{light_rows, LightRows};
 
-use crate::stack::Lights;
-use crate::geom;
-use crate::rgbn::Rgbn;
 use crate::geom::Circle;
+use crate::rgbn::Rgbn;
+use crate::stack::Lights;
 use crate::stack::{Mask, Stack};
 use crate::{Error, Result};
 
@@ -144,27 +143,4 @@ pub fn solve(stack: &Stack, lights: &Lights, mask: Option<&Mask>, opts: &SolveOp
             passes,
         },
     ))
-}
-
-/// Mean angular error (degrees) of `est` against `truth` over `mask` (pixels the estimate
-/// leaves unsolved count as 90°, as in the DiLiGenT evaluation of zero normals).
-pub fn mean_angular_error(est: &Rgbn, truth: &[[f32; 3]], mask: &[bool]) -> f64 {
-    let mut sum = 0.0;
-    let mut n = 0usize;
-    for i in 0..est.pixels() {
-        if !mask[i] {
-            continue;
-        }
-        n += 1;
-        sum += if est.mask[i] {
-            geom::angle_deg_f32(est.normal[i], truth[i])
-        } else {
-            90.0
-        };
-    }
-    if n == 0 {
-        0.0
-    } else {
-        sum / n as f64
-    }
 }

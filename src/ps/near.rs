@@ -9,8 +9,8 @@ use super::lights::LightRows;
 use super::solve::{self, Pass, PassCounts};
 use super::tile::NearGeometry;
 use super::Method;
-use crate::rgbn::Rgbn;
 use crate::geom::Circle;
+use crate::rgbn::Rgbn;
 use crate::stack::{Mask, Stack};
 
 /// Solve passes: the plane, then two depth refinements.

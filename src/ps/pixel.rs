@@ -12,7 +12,7 @@
 //! 3. Otherwise restart from the darker half of the samples (specular light only ever
 //!    adds, so the darker half is the cleaner start) and reweight with Tukey's biweight.
 //!    The scale is the weighted rms residual, Σ w·r² / Σ w over the current weights (no
-//!    sort: sums; until session 15 the rms of the samples with w > ½). Positive residuals of
+//!    sort: sums). Positive residuals of
 //!    lights within 45° of the mirror direction are cut at 2σ instead of 4.685σ: that is
 //!    where a specular lobe lands, and its broad tail is otherwise absorbed as a tilt.
 //!
@@ -42,7 +42,7 @@ pub const MIN_SHADING: f32 = 0.03;
 pub const MAX_ITERS: usize = 8;
 /// Stop when the scaled normal moves less than this (relative to the albedo), about 0.57°.
 /// 1e-3 took 3.09 iterations on the bench scene and 3e-3 took 2.29; 1e-2 takes 1.35, and
-/// robust runs 11% fewer instructions. What it costs (`docs/solver.md`, session 16): the
+/// robust runs 11% fewer instructions. What it costs (`docs/solver.md`): the
 /// simulator's mean error 0.267° → 0.277° (p95 0.73° → 0.80°), and the psmImages normals
 /// move by 0.08° on average.
 pub const CONVERGED: f64 = 1e-2;

@@ -13,10 +13,10 @@ use std::path::Path;
 use rayon::prelude::*;
 
 use super::kernel::LUMA;
-use crate::stack::Light;
 use crate::geom;
 use crate::rgbn::{png_out, Rgbn};
 use crate::stack::Image16;
+use crate::stack::Light;
 use crate::{Error, Result};
 
 /// Samples darker than this fraction of full scale (after dividing by the light's
@@ -167,8 +167,8 @@ impl IncrementalLs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::stack::LightSource;
     use crate::sim::lights::dome_directions;
+    use crate::stack::LightSource;
 
     #[test]
     fn converges_to_the_true_normal_as_frames_arrive() {

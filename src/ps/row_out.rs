@@ -1,8 +1,8 @@
 //! One output row, where every solver path stores its pixels.
 //!
 //! The kernels write each finished pixel straight into the row's slices of the output
-//! image. Until session 9 they wrote a row of [`PixelResult`]s that was then copied into
-//! the image: about a tenth of `ls`'s time went to that copy and to clearing the row.
+//! image rather than into a row of [`PixelResult`]s copied into the image afterwards:
+//! that copy and the clearing of the row would cost about a tenth of `ls`'s time.
 
 use super::lanes::{L, V};
 use super::pixel::PixelResult;

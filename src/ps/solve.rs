@@ -13,9 +13,9 @@ use super::pixel::{self, PixelResult, Scratch};
 use super::row_out::{RowOut, RowsDone};
 use super::tile::{NearGeometry, Tile};
 use super::Method;
+use crate::geom::Circle;
 use crate::geom::{self, Vec3};
 use crate::rgbn::Rgbn;
-use crate::geom::Circle;
 use crate::stack::{Mask, Stack};
 
 pub use super::row_out::PassCounts;

@@ -211,6 +211,13 @@ mod avx2 {
 
     use super::{Padded, LANES, MAX_CHANNELS};
 
+    /// `exp(-e)` per lane as 2^t with t = -e·log2(e) clamped at -126 (so the result
+    /// stays a normal float): the integer part of t goes into the exponent bits, its
+    /// fraction through a degree-5 polynomial.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2 and FMA; callers are `target_feature(enable = "avx2,fma")`
+    /// functions reached only after `cpu::avx2_available`.
     #[inline(always)]
     unsafe fn exp_neg(e: __m256) -> __m256 {
         let t = _mm256_max_ps(

@@ -4,6 +4,7 @@
 //! Pixel `i = row * width + col`, row 0 at the top. Outside the mask every field is
 //! zero (never NaN), so kernels may read any pixel without checking for NaN.
 
+pub mod accuracy;
 pub mod bilateral;
 pub mod bilateral_lanes;
 pub mod counting_sort;

@@ -2,10 +2,10 @@
 
 use std::sync::Arc;
 
+use super::{Projection, SimWorld};
 use crate::camera::{Camera, CameraInfo, Grab};
 use crate::clock;
 use crate::error::DeviceErrorKind;
-use super::{Projection, SimWorld};
 use crate::{Error, Result};
 
 /// Exposure at which the simulated sensor reaches its nominal scale.

@@ -11,9 +11,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::scene::Scene;
-use crate::geom::Circle;
 use super::SimLight;
 use crate::geom;
+use crate::geom::Circle;
 use crate::stack::Image16;
 
 /// Which degradations to apply (all off by default).

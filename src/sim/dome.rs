@@ -3,9 +3,9 @@
 
 use std::sync::Arc;
 
+use super::SimWorld;
 use crate::dome::{Dome, DomeInfo};
 use crate::error::DeviceErrorKind;
-use super::SimWorld;
 use crate::{Error, Result};
 
 #[derive(Debug)]

@@ -3,9 +3,9 @@
 
 use serde::Serialize;
 
-use crate::stack::Lights;
 use crate::geom;
-use crate::rgbn::{DepthEdges, Rgbn};
+use crate::rgbn::DepthEdges;
+use crate::stack::Lights;
 
 /// Pixels of `mask` farther than `px` (Chebyshev distance) from every true edge pixel.
 pub fn away_from_edges(mask: &[bool], edges: &DepthEdges, width: usize, height: usize, px: usize) -> Vec<bool> {
@@ -26,52 +26,7 @@ pub fn away_from_edges(mask: &[bool], edges: &DepthEdges, width: usize, height: 
     mask.iter().zip(&near).map(|(&m, &n)| m && !n).collect()
 }
 
-/// Normal accuracy over the object.
-#[derive(Debug, Clone, Serialize)]
-pub struct NormalError {
-    pub mean_deg: f64,
-    pub median_deg: f64,
-    pub p95_deg: f64,
-    /// Evaluated pixels.
-    pub pixels: usize,
-    /// Of those, how many the solver left unsolved (counted as 90°).
-    pub unsolved: usize,
-}
-
-/// Angular error of `est` against the truth normals over `mask`.
-pub fn normal_error(est: &Rgbn, truth: &Rgbn, mask: &[bool]) -> NormalError {
-    let mut errs = Vec::new();
-    let mut unsolved = 0;
-    for i in 0..est.pixels() {
-        if !mask[i] {
-            continue;
-        }
-        if est.mask[i] {
-            errs.push(geom::angle_deg_f32(est.normal[i], truth.normal[i]));
-        } else {
-            unsolved += 1;
-            errs.push(90.0);
-        }
-    }
-    if errs.is_empty() {
-        return NormalError {
-            mean_deg: 0.0,
-            median_deg: 0.0,
-            p95_deg: 0.0,
-            pixels: 0,
-            unsolved,
-        };
-    }
-    let mean = errs.iter().sum::<f64>() / errs.len() as f64;
-    errs.sort_by(f64::total_cmp);
-    NormalError {
-        mean_deg: mean,
-        median_deg: errs[errs.len() / 2],
-        p95_deg: errs[(errs.len() * 95 / 100).min(errs.len() - 1)],
-        pixels: errs.len(),
-        unsolved,
-    }
-}
+pub use crate::rgbn::accuracy::{normal_error, NormalError};
 
 /// Light calibration accuracy.
 #[derive(Debug, Clone, Serialize)]

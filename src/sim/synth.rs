@@ -7,10 +7,10 @@
 
 use rayon::prelude::*;
 
-use crate::stack::{LightSource, Lights};
-use crate::geom::{self, Vec3};
 use super::lights::dome_directions;
+use crate::geom::{self, Vec3};
 use crate::stack::{session, Frame, FrameKind, FrameMeta, Image16, Stack};
+use crate::stack::{LightSource, Lights};
 use crate::Result;
 
 /// Grid cell of the dome pattern, pixels.

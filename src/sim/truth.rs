@@ -8,8 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use super::SimWorld;
 use crate::geom::Circle;
-use crate::stack::{Light, LightSource, Lights};
 use crate::rgbn::{exr_io, png_out, DepthEdges, Rgbn};
+use crate::stack::{Light, LightSource, Lights};
 use crate::{atomic, Result};
 
 /// A height step larger than this between neighbours is a depth discontinuity (px).

@@ -1,12 +1,11 @@
 //! Robust phase 2: Tukey IRLS on the blocks of a tile whose pixels need reweighting, on
 //! the tile's own planes.
 //!
-//! Until session 15 the waiting pixels were copied into eight lanes of their own, which
-//! took the next waiting pixel as soon as one converged, so that no lane idled. The copy
-//! (four planes per pixel, one sample at a time) cost more per pixel than a round of the
-//! IRLS, and each round needed three passes over the lights: (A) the residual scale and
-//! the finish sums, (B) the new weights, then their normal equations. Here a block
-//! reweights where it lies, and a round is two passes: the scale of the next round
+//! A block reweights where it lies: copying the waiting pixels into lanes of their own
+//! (so that no lane idles) costs more per pixel than a round of the IRLS (four planes
+//! per pixel, one sample at a time), and such a round needs three passes over the
+//! lights: (A) the residual scale and the finish sums, (B) the new weights, then their
+//! normal equations. Reweighted in place, a round is two passes: the scale of the next round
 //! follows from the sums already in hand (see [`Reweight`]), and the finish sums are
 //! taken once per block, at its end. A block runs as many rounds as its slowest pixel
 //! (on the bench scene 1.67 times the lane rounds of the streaming lanes), but each round

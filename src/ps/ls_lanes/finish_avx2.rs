@@ -207,12 +207,12 @@ block_finish!(finish_avx512, "avx2,fma,avx512f,avx512vl", behind_avx512);
 
 #[cfg(test)]
 mod tests {
-    use super::super::super::solve::pseudo_inverse;
     use super::super::super::light_rows;
-    use crate::sim::synth;
+    use super::super::super::solve::pseudo_inverse;
     use super::super::{finish, sums, LsLights, Sums};
     use super::finish_avx2;
     use crate::ps::row_out::RowOut;
+    use crate::sim::synth;
     use crate::stack::Stack;
 
     type Px = ([f32; 3], [f32; 3], f32, bool);
