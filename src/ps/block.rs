@@ -33,7 +33,7 @@ use super::ls_lanes::{self, LsLights};
 use super::normal_eq::{above_eq_any, normal_eq_any, outer_products, NormalEq, Products, Weights};
 use super::passes::{base_pass, BaseConsts};
 use super::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, MIN_OFF_PLANE, SCALE_FLOOR};
-use super::row_out::RowOut;
+use super::row_out::{LaneValues, RowOut, Span};
 use super::tile::NearGeometry;
 use crate::cpu::avx2_available;
 pub use irls::IrlsPlanes;
@@ -387,15 +387,13 @@ pub struct TileJob<'a> {
 /// Gather pixels `i0 .. i0 + n` and solve them by least squares (the DiLiGenT baseline):
 /// `out[p]` for each `p` with `want[p]`.
 #[inline(always)]
-fn ls_tile<const FMA: bool>(
-    job: &TileJob<'_>,
-    t: &mut LaneTile,
-    i0: usize,
-    n: usize,
-    want: &[bool],
-    slot0: usize,
-    out: &mut RowOut<'_>,
-) {
+fn ls_tile<const FMA: bool>(job: &TileJob<'_>, t: &mut LaneTile, span: Span<'_>, out: &mut RowOut<'_>) {
+    let Span {
+        i0,
+        n,
+        want,
+        col0: slot0,
+    } = span;
     gather::<FMA>(t, job.stack, job.rows, job.gather, i0, n, job.clip, job.pinv, true);
     if let Some(geo) = job.near {
         t.apply_near(geo, job.stack.width, i0);
@@ -446,13 +444,16 @@ fn ls_tile<const FMA: bool>(
 fn robust_tile<const FMA: bool>(
     job: &TileJob<'_>,
     t: &mut LaneTile,
-    i0: usize,
-    n: usize,
-    want: &[bool],
-    slot0: usize,
+    span: Span<'_>,
     planes: &mut IrlsPlanes,
     out: &mut RowOut<'_>,
 ) {
+    let Span {
+        i0,
+        n,
+        want,
+        col0: slot0,
+    } = span;
     gather::<FMA>(t, job.stack, job.rows, job.gather, i0, n, job.clip, job.pinv, false);
     if let Some(geo) = job.near {
         t.apply_near(geo, job.stack.width, i0);
@@ -613,7 +614,17 @@ fn robust_tile<const FMA: bool>(
             reweight[waiting] = Reweight::new(blk, &start, queued, floor, cnt);
             waiting += 1;
         }
-        out.put_block::<FMA>(slot0 + blk * L, keep, lanes, &u.n, &res.albedo, &res.conf, &res.inliers);
+        out.put_block::<FMA>(
+            slot0 + blk * L,
+            keep,
+            lanes,
+            LaneValues {
+                normal: &u.n,
+                albedo: &res.albedo,
+                conf: &res.conf,
+                inliers: &res.inliers,
+            },
+        );
         let mut rest = few[blk] & wanted[blk];
         while rest != 0 {
             let l = rest.trailing_zeros() as usize;
@@ -666,20 +677,17 @@ fn run_generic<const FMA: bool>(
     op: Op,
     job: &TileJob<'_>,
     t: &mut LaneTile,
-    i0: usize,
-    n: usize,
-    want: &[bool],
-    slot0: usize,
+    span: Span<'_>,
     planes: &mut IrlsPlanes,
     out: &mut RowOut<'_>,
 ) {
     match op {
-        Op::Ls => ls_tile::<FMA>(job, t, i0, n, want, slot0, out),
+        Op::Ls => ls_tile::<FMA>(job, t, span, out),
         Op::LsOnePass => match job.ls {
-            Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, &mut t.ls_acc, i0, n, want, slot0, out),
-            None => ls_tile::<FMA>(job, t, i0, n, want, slot0, out),
+            Some(ll) => ls_lanes::solve::<FMA>(job.stack, job.rows, ll, &mut t.ls_acc, span, out),
+            None => ls_tile::<FMA>(job, t, span, out),
         },
-        Op::Robust => robust_tile::<FMA>(job, t, i0, n, want, slot0, planes, out),
+        Op::Robust => robust_tile::<FMA>(job, t, span, planes, out),
     }
 }
 
@@ -694,14 +702,11 @@ macro_rules! kernel_build {
             op: Op,
             job: &TileJob<'_>,
             t: &mut LaneTile,
-            i0: usize,
-            n: usize,
-            want: &[bool],
-            slot0: usize,
+            span: Span<'_>,
             planes: &mut IrlsPlanes,
             out: &mut RowOut<'_>,
         ) {
-            run_generic::<true>(op, job, t, i0, n, want, slot0, planes, out);
+            run_generic::<true>(op, job, t, span, planes, out);
         }
     };
 }
@@ -734,10 +739,7 @@ pub fn dispatch(
     portable: bool,
     job: &TileJob<'_>,
     t: &mut LaneTile,
-    i0: usize,
-    n: usize,
-    want: &[bool],
-    slot0: usize,
+    span: Span<'_>,
     planes: &mut IrlsPlanes,
     out: &mut RowOut<'_>,
 ) {
@@ -745,17 +747,17 @@ pub fn dispatch(
     if !portable && avx2_available() && crate::cpu::avx512_available() {
         // SAFETY: `run_avx512` needs AVX2, FMA, AVX-512F and VL, all checked at run time
         // by `avx2_available` and `avx512_available` (is_x86_feature_detected).
-        unsafe { run_avx512(op, job, t, i0, n, want, slot0, planes, out) };
+        unsafe { run_avx512(op, job, t, span, planes, out) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
     if !portable && avx2_available() {
         // SAFETY: `run_avx2` only needs the CPU to support AVX2 and FMA, which
         // `avx2_available` has just checked at run time (is_x86_feature_detected).
-        unsafe { run_avx2(op, job, t, i0, n, want, slot0, planes, out) };
+        unsafe { run_avx2(op, job, t, span, planes, out) };
         return;
     }
-    run_generic::<false>(op, job, t, i0, n, want, slot0, planes, out);
+    run_generic::<false>(op, job, t, span, planes, out);
 }
 
 #[cfg(test)]

@@ -19,7 +19,7 @@
 use super::kernel::LUMA;
 use super::lanes::{dot3, gt_bits, lane_bits, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
 use super::lights::LightRows;
-use super::row_out::RowOut;
+use super::row_out::{LaneValues, RowOut, Span};
 use crate::stack::Stack;
 
 #[cfg(target_arch = "x86_64")]
@@ -408,20 +408,17 @@ fn behind_portable<const FMA: bool>(
     c
 }
 
-/// Solve pixels `i0 .. i0 + n` (one row segment) into column `col0 + p` of `out` where
-/// `want[p]`.
+/// Solve the pixels of `span` (one row segment) into `out`.
 #[inline(always)]
 pub fn solve<const FMA: bool>(
     stack: &Stack,
     rows: &LightRows,
     ll: &LsLights,
     chunk_sums: &mut ChunkSums,
-    i0: usize,
-    n: usize,
-    want: &[bool],
-    col0: usize,
+    span: Span<'_>,
     out: &mut RowOut<'_>,
 ) {
+    let Span { i0, n, want, col0 } = span;
     let k = ll.len();
     let srcs: Vec<(&[u16], usize)> = rows
         .frame
@@ -490,24 +487,31 @@ pub fn solve<const FMA: bool>(
                 continue;
             }
             let lanes = (n - p0).min(L);
-            finish::<FMA>(&srcs, ll, p0, lanes, &acc[b], wanted[b], col0, out);
+            let at = BlockAt {
+                p0,
+                lanes,
+                want: wanted[b],
+                col: col0 + p0,
+            };
+            finish::<FMA>(&srcs, ll, at, &acc[b], out);
         }
     }
 }
 
-/// A block's normal, albedo and confidence from its [`Sums`], into column `col0 + p0` of
-/// `out` where `want` (bit `l` for lane `l`).
-#[inline(always)]
-fn finish<const FMA: bool>(
-    srcs: &[(&[u16], usize)],
-    ll: &LsLights,
+/// Where a block sits: pixel `p0` of the row segment, with `lanes` live lanes of which
+/// `want` are solved (bit `l` for lane `l`), stored from column `col` of the output row.
+#[derive(Debug, Clone, Copy)]
+struct BlockAt {
     p0: usize,
     lanes: usize,
-    sums: &Sums,
     want: u32,
-    col0: usize,
-    out: &mut RowOut<'_>,
-) {
+    col: usize,
+}
+
+/// A block's normal, albedo and confidence from its [`Sums`], into `out` where wanted.
+#[inline(always)]
+fn finish<const FMA: bool>(srcs: &[(&[u16], usize)], ll: &LsLights, at: BlockAt, sums: &Sums, out: &mut RowOut<'_>) {
+    let BlockAt { p0, lanes, want, .. } = at;
     let k = ll.len();
     let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = *sums;
     let [rx, ry, rz, gx, gy, gz, bx, by, bz, g2, gmax] = [
@@ -594,5 +598,12 @@ fn finish<const FMA: bool>(
     };
     let nv = [nv[0].0, nv[1].0, nv[2].0];
     let albedo = [albedo[0].0, albedo[1].0, albedo[2].0];
-    out.put_block::<FMA>(col0 + p0, kept, lanes, &nv, &albedo, &conf, &[inliers; L]);
+    let inliers = [inliers; L];
+    let values = LaneValues {
+        normal: &nv,
+        albedo: &albedo,
+        conf: &conf,
+        inliers: &inliers,
+    };
+    out.put_block::<FMA>(at.col, kept, at.lanes, values);
 }

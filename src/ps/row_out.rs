@@ -7,6 +7,25 @@
 use super::lanes::{L, V};
 use super::pixel::PixelResult;
 
+/// The pixels one kernel call solves: `i0 .. i0 + n` of the image (one row segment),
+/// those with `want[p]`, each stored at column `col0 + p` of the output row.
+#[derive(Debug, Clone, Copy)]
+pub struct Span<'a> {
+    pub i0: usize,
+    pub n: usize,
+    pub want: &'a [bool],
+    pub col0: usize,
+}
+
+/// A block's solved values, lane by lane.
+#[derive(Debug, Clone, Copy)]
+pub struct LaneValues<'a> {
+    pub normal: &'a [V; 3],
+    pub albedo: &'a [V; 3],
+    pub conf: &'a V,
+    pub inliers: &'a [u16; L],
+}
+
 /// Counts a pass reports.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct PassCounts {
@@ -111,16 +130,13 @@ impl<'a> RowOut<'a> {
     /// stored in whole vectors ([`put_full_avx2`]): lane by lane that was about 130
     /// instructions per block, 7% of `ls`'s instructions and 12% of its time.
     #[inline(always)]
-    pub fn put_block<const FMA: bool>(
-        &mut self,
-        col: usize,
-        keep: u32,
-        lanes: usize,
-        normal: &[V; 3],
-        albedo: &[V; 3],
-        conf: &V,
-        inliers: &[u16; L],
-    ) {
+    pub fn put_block<const FMA: bool>(&mut self, col: usize, keep: u32, lanes: usize, values: LaneValues<'_>) {
+        let LaneValues {
+            normal,
+            albedo,
+            conf,
+            inliers,
+        } = values;
         #[cfg(target_arch = "x86_64")]
         if FMA && lanes == L && keep == (1 << L) - 1 {
             let r = col..col + L;
@@ -326,9 +342,29 @@ mod tests {
             let mut row = bufs.row();
             let keep = (1 << L) - 1;
             if fast {
-                row.put_block::<true>(2, keep, L, &normal, &albedo, &conf, &inliers);
+                row.put_block::<true>(
+                    2,
+                    keep,
+                    L,
+                    LaneValues {
+                        normal: &normal,
+                        albedo: &albedo,
+                        conf: &conf,
+                        inliers: &inliers,
+                    },
+                );
             } else {
-                row.put_block::<false>(2, keep, L, &normal, &albedo, &conf, &inliers);
+                row.put_block::<false>(
+                    2,
+                    keep,
+                    L,
+                    LaneValues {
+                        normal: &normal,
+                        albedo: &albedo,
+                        conf: &conf,
+                        inliers: &inliers,
+                    },
+                );
             }
             assert_eq!(row.counts.solved, L);
             rows.push(bufs);
@@ -340,7 +376,17 @@ mod tests {
         // A partial block stores exactly the lanes whose bits are set, below `lanes`.
         let mut bufs = Bufs::new(L + 5, -1.0);
         let mut row = bufs.row();
-        row.put_block::<true>(2, 0b1010_0101, 7, &normal, &albedo, &conf, &inliers);
+        row.put_block::<true>(
+            2,
+            0b1010_0101,
+            7,
+            LaneValues {
+                normal: &normal,
+                albedo: &albedo,
+                conf: &conf,
+                inliers: &inliers,
+            },
+        );
         assert_eq!(row.counts.solved, 3);
         let Bufs(n, _, m, _, _) = &bufs;
         let stored: Vec<usize> = (0..L + 5).filter(|&c| m[c]).collect();

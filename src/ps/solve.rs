@@ -10,7 +10,7 @@ use super::gather_lanes::GatherLights;
 use super::lights::{DirSoa, LightRows};
 use super::ls_lanes::LsLights;
 use super::pixel::{self, PixelResult, Scratch};
-use super::row_out::{RowOut, RowsDone};
+use super::row_out::{RowOut, RowsDone, Span};
 use super::tile::{NearGeometry, Tile};
 use super::Method;
 use crate::geom::Circle;
@@ -125,10 +125,12 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                         portable,
                         &job,
                         tile,
-                        row * w,
-                        w,
-                        want,
-                        0,
+                        Span {
+                            i0: row * w,
+                            n: w,
+                            want,
+                            col0: 0,
+                        },
                         planes,
                         &mut out,
                     );
@@ -139,7 +141,13 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
                     if !wt.iter().any(|&v| v) {
                         continue;
                     }
-                    block::dispatch(op, portable, &job, tile, row * w + c0, n, wt, c0, planes, &mut out);
+                    let span = Span {
+                        i0: row * w + c0,
+                        n,
+                        want: wt,
+                        col0: c0,
+                    };
+                    block::dispatch(op, portable, &job, tile, span, planes, &mut out);
                 }
                 out.done(row * w)
             },

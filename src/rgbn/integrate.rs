@@ -192,18 +192,17 @@ fn stencil_row(bits: &[u8], up: &[f32], c: &[f32], dn: &[f32], out: &mut [f32]) 
     }
 }
 
+/// The rows of a plane just outside a block of rows (none at the grid's edge).
+#[derive(Clone, Copy)]
+struct Halo<'a> {
+    above: Option<&'a [f32]>,
+    below: Option<&'a [f32]>,
+}
+
 /// `out = (L + εI) c` over rows `y0..y0 + out.len() / w` of the grid, with the rows
-/// of `c` just outside the block given as `above` / `below`, and returns `c·out`.
-fn stencil_block(
-    bits: &[u8],
-    w: usize,
-    h: usize,
-    y0: usize,
-    c: &[f32],
-    above: Option<&[f32]>,
-    below: Option<&[f32]>,
-    out: &mut [f32],
-) -> f64 {
+/// of `c` just outside the block given by `halo`, and returns `c·out`.
+fn stencil_block(bits: &[u8], w: usize, h: usize, y0: usize, c: &[f32], halo: Halo<'_>, out: &mut [f32]) -> f64 {
+    let Halo { above, below } = halo;
     let rows = out.len() / w;
     let mut s = 0.0;
     for (k, o) in out.chunks_mut(w).enumerate() {
@@ -318,7 +317,7 @@ fn cg(pr: &Problem<'_>, z: &mut [f32], max_iter: usize, rel_tol: f64) {
             let y1 = y0 + o.len() / w;
             let above = (y0 > 0).then(|| &d[(y0 - 1) * w..y0 * w]);
             let below = (y1 < h).then(|| &d[y1 * w..(y1 + 1) * w]);
-            stencil_block(&bits, w, h, y0, &d[y0 * w..y1 * w], above, below, o)
+            stencil_block(&bits, w, h, y0, &d[y0 * w..y1 * w], Halo { above, below }, o)
         };
         if n >= PAR_MIN {
             ad.par_chunks_mut(ch).enumerate().map(f).sum()
@@ -416,7 +415,11 @@ fn cg(pr: &Problem<'_>, z: &mut [f32], max_iter: usize, rel_tol: f64) {
             };
             let above = (y0 > 0).then(|| halo(y0 - 1));
             let below = (y1 < h).then(|| halo(y1));
-            stencil_block(bits_, w, h, y0, dc, above.as_deref(), below.as_deref(), oc)
+            let halo = Halo {
+                above: above.as_deref(),
+                below: below.as_deref(),
+            };
+            stencil_block(bits_, w, h, y0, dc, halo, oc)
         });
         std::mem::swap(&mut d, &mut d2);
     }

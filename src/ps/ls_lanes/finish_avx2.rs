@@ -9,7 +9,7 @@
 //! bits (`tests::avx2_matches_the_lane_type`).
 
 use super::super::lanes::{from_lanes, to_lanes, Splat, L, V};
-use super::super::row_out::RowOut;
+use super::super::row_out::{LaneValues, RowOut};
 use super::{behind_avx2, behind_avx512, clipped, LsLights, Sums};
 use std::arch::x86_64::*;
 
@@ -197,7 +197,14 @@ macro_rules! block_finish {
             let t = to_lanes;
             let normal: [V; 3] = [t(nv[0]), t(nv[1]), t(nv[2])];
             let albedo: [V; 3] = [t(albedo[0]), t(albedo[1]), t(albedo[2])];
-            out.put_block::<true>(col0 + p0, kept, L, &normal, &albedo, &t(conf), &[inliers; L]);
+            let (conf, inliers) = (t(conf), [inliers; L]);
+            let values = LaneValues {
+                normal: &normal,
+                albedo: &albedo,
+                conf: &conf,
+                inliers: &inliers,
+            };
+            out.put_block::<true>(col0 + p0, kept, L, values);
         }
     };
 }
@@ -209,7 +216,7 @@ block_finish!(finish_avx512, "avx2,fma,avx512f,avx512vl", behind_avx512);
 mod tests {
     use super::super::super::light_rows;
     use super::super::super::solve::pseudo_inverse;
-    use super::super::{finish, sums, LsLights, Sums};
+    use super::super::{finish, sums, BlockAt, LsLights, Sums};
     use super::finish_avx2;
     use crate::ps::row_out::RowOut;
     use crate::sim::synth;
@@ -263,7 +270,13 @@ mod tests {
             }
             let ll = LsLights::new(&rows, &pinv);
             let lane = finished(&stack, &ll, &rows.frame, |srcs, p0, s, out| {
-                finish::<true>(srcs, &ll, p0, 8, s, 0xff, 0, out)
+                let at = BlockAt {
+                    p0,
+                    lanes: 8,
+                    want: 0xff,
+                    col: p0,
+                };
+                finish::<true>(srcs, &ll, at, s, out)
             });
             // SAFETY: AVX2 and FMA were checked above.
             #[allow(unsafe_code)]

@@ -19,16 +19,17 @@ const MARGIN: f32 = 1e-3;
 /// Steepest surface (n_z) on which ridges and valleys are looked for.
 const MIN_NZ: f32 = 0.25;
 
-fn extrema(
-    rgbn: &Rgbn,
-    c: &CurvatureField,
-    field: &[f32],
-    ex: &[f32],
-    ey: &[f32],
+/// One family of lines: the principal curvature `field` whose maxima (after `sign`) are
+/// looked for along its principal direction (`ex`, `ey`).
+struct Family<'a> {
+    field: &'a [f32],
+    ex: &'a [f32],
+    ey: &'a [f32],
     sign: f32,
-    feature_px: f32,
-    threshold: f32,
-) -> Vec<LineSample> {
+}
+
+fn extrema(rgbn: &Rgbn, c: &CurvatureField, family: Family<'_>, feature_px: f32, threshold: f32) -> Vec<LineSample> {
+    let Family { field, ex, ey, sign } = family;
     let (w, h) = (rgbn.width, rgbn.height);
     let plane = crate::rgbn::plane::Plane {
         width: w,
@@ -92,30 +93,24 @@ fn extrema(
 
 /// Ridge samples (κ1 maxima along e1, κ1 > threshold/feature).
 pub fn ridges(rgbn: &Rgbn, c: &CurvatureField, feature_px: f32, threshold: f32) -> Vec<LineSample> {
-    extrema(
-        rgbn,
-        c,
-        &c.k1.data,
-        &c.e1x.data,
-        &c.e1y.data,
-        1.0,
-        feature_px,
-        threshold,
-    )
+    let family = Family {
+        field: &c.k1.data,
+        ex: &c.e1x.data,
+        ey: &c.e1y.data,
+        sign: 1.0,
+    };
+    extrema(rgbn, c, family, feature_px, threshold)
 }
 
 /// Valley samples (κ2 minima along e2, κ2 < −threshold/feature).
 pub fn valleys(rgbn: &Rgbn, c: &CurvatureField, feature_px: f32, threshold: f32) -> Vec<LineSample> {
-    extrema(
-        rgbn,
-        c,
-        &c.k2.data,
-        &c.e2x.data,
-        &c.e2y.data,
-        -1.0,
-        feature_px,
-        threshold,
-    )
+    let family = Family {
+        field: &c.k2.data,
+        ex: &c.e2x.data,
+        ey: &c.e2y.data,
+        sign: -1.0,
+    };
+    extrema(rgbn, c, family, feature_px, threshold)
 }
 
 #[cfg(test)]
