@@ -35,6 +35,7 @@ use super::passes::{base_pass, BaseConsts};
 use super::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, MIN_OFF_PLANE, SCALE_FLOOR};
 use super::row_out::{LaneValues, RowOut, Span};
 use super::tile::NearGeometry;
+pub use super::tile::TILE_PX;
 use crate::cpu::avx2_available;
 pub use irls::IrlsPlanes;
 use irls::{irls_start, Reweight};
@@ -46,9 +47,8 @@ use crate::stack::Stack;
 /// The grey threshold of a usable sample: clipped samples are stored as −1.
 const USABLE: f32 = -0.5;
 
-/// Pixels per tile (a multiple of [`L`]).
-pub const TILE_PX: usize = 64;
 const BLOCKS: usize = TILE_PX / L;
+const _: () = assert!(TILE_PX.is_multiple_of(L), "a tile is whole blocks of lanes");
 
 /// A tile: `BLOCKS` blocks of [`L`] pixels, each plane indexed `block * lights + light`.
 #[derive(Debug, Clone)]

@@ -9,7 +9,8 @@ use super::pixel::PixelIn;
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 
-/// Pixels per tile: 64 pixels x 48 lights x 4 planes of f32 is 48 kB, about L1 + a bit.
+/// Pixels per tile, for both engines (a multiple of the vector lanes): 64 pixels x 48
+/// lights x 4 planes of f32 is 48 kB, about L1 + a bit.
 pub const TILE_PX: usize = 64;
 
 /// Geometry for near lights: where each pixel's surface point is.

@@ -3,21 +3,21 @@
 //! convolution.
 
 use rayon::prelude::*;
-use rustfft::num_complex::Complex32;
-use rustfft::FftPlanner;
+use rustfft::num_complex::Complex;
+use rustfft::{FftNum, FftPlanner};
 
 /// In-place 2-D FFT of `data` (`width × height`, row-major). The inverse is unnormalised,
 /// like rustfft's: divide by `width * height` to undo a forward transform.
-pub fn fft2(data: &mut [Complex32], width: usize, height: usize, inverse: bool) {
-    let mut planner = FftPlanner::<f32>::new();
+pub fn fft2<T: FftNum + Default>(data: &mut [Complex<T>], width: usize, height: usize, inverse: bool) {
+    let mut planner = FftPlanner::<T>::new();
     let (row_fft, col_fft) = if inverse {
         (planner.plan_fft_inverse(width), planner.plan_fft_inverse(height))
     } else {
         (planner.plan_fft_forward(width), planner.plan_fft_forward(height))
     };
-    let run = |buf: &mut [Complex32], len: usize, fft: &std::sync::Arc<dyn rustfft::Fft<f32>>| {
+    let run = |buf: &mut [Complex<T>], len: usize, fft: &std::sync::Arc<dyn rustfft::Fft<T>>| {
         buf.par_chunks_mut(len * 16).for_each(|rows| {
-            let mut scratch = vec![Complex32::new(0.0, 0.0); fft.get_inplace_scratch_len()];
+            let mut scratch = vec![Complex::<T>::default(); fft.get_inplace_scratch_len()];
             for row in rows.chunks_mut(len) {
                 fft.process_with_scratch(row, &mut scratch);
             }
@@ -30,7 +30,7 @@ pub fn fft2(data: &mut [Complex32], width: usize, height: usize, inverse: bool) 
     data.copy_from_slice(&back);
 }
 
-fn transpose(data: &[Complex32], width: usize, height: usize) -> Vec<Complex32> {
+fn transpose<T: FftNum + Default>(data: &[Complex<T>], width: usize, height: usize) -> Vec<Complex<T>> {
     let mut out = Vec::new();
     super::plane::transpose_cells(data, width, height, &mut out);
     out
@@ -56,6 +56,7 @@ pub fn good_size(n: usize) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rustfft::num_complex::Complex32;
 
     #[test]
     fn forward_then_inverse_is_identity() {

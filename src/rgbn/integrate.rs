@@ -8,7 +8,8 @@
 //!   gradients: solve on a 2×-decimated problem, interpolate as the starting guess,
 //!   refine; a few tens of iterations per level then suffice at 3 Mpx.
 //! * [`frankot_chellappa`]: the FFT projection onto integrable gradients over the whole
-//!   rectangle (periodic), for full-frame normal maps without a mask.
+//!   rectangle (mirror-extended at its borders), for full-frame normal maps without a
+//!   mask and for the near-light solver's coarse depth.
 //!
 //! Depth is in pixels towards the camera (y up), up to an additive constant per
 //! connected component; [`poisson`] sets the mean over each solve to zero.
@@ -16,7 +17,7 @@
 use std::borrow::Cow;
 
 use rayon::prelude::*;
-use rustfft::num_complex::Complex32;
+use rustfft::num_complex::Complex64;
 
 use super::filter::{Gradient, NZ_MIN};
 use super::plane::Plane;
@@ -519,38 +520,55 @@ fn prolong(zc: &[f32], cw: usize, ch: usize, cmask: &[bool], fine: &Problem<'_>)
     out
 }
 
-/// Frankot–Chellappa: the integrable surface closest to `(p, q)` in the Fourier sense,
-/// over the whole rectangle (periodic boundary), mean depth 0.
-pub fn frankot_chellappa(g: &Gradient) -> Plane {
-    let (w, h) = (g.width(), g.height());
-    let mut pf: Vec<Complex32> = g.p.data.iter().map(|&v| Complex32::new(v, 0.0)).collect();
-    // Derivative along rows (down) is -q.
-    let mut qf: Vec<Complex32> = g.q.data.iter().map(|&v| Complex32::new(-v, 0.0)).collect();
-    super::fft::fft2(&mut pf, w, h, false);
-    super::fft::fft2(&mut qf, w, h, false);
-    let freq = |k: usize, n: usize| -> f32 {
-        let k = if k > n / 2 { k as f32 - n as f32 } else { k as f32 };
-        2.0 * std::f32::consts::PI * k / n as f32
-    };
-    let mut z: Vec<Complex32> = (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let (u, v) = (freq(i % w, w), freq(i / w, h));
-            let d = u * u + v * v;
-            if d <= 0.0 {
-                return Complex32::new(0.0, 0.0);
-            }
-            let j = Complex32::new(0.0, 1.0);
-            (-j * u * pf[i] - j * v * qf[i]) / d
-        })
-        .collect();
-    super::fft::fft2(&mut z, w, h, true);
-    let scale = 1.0 / (w * h) as f32;
-    Plane {
-        width: w,
-        height: h,
-        data: z.iter().map(|c| c.re * scale).collect(),
+/// Frankot–Chellappa: the least-squares depth z (row-major, `w` x `h`, unit grid) whose
+/// gradient is closest to `p` = ∂z/∂col and `q` = ∂z/∂row in the Fourier sense; the mean
+/// of z is 0.
+///
+/// The gradient field is extended by mirror symmetry (even in depth, so odd in the
+/// gradient across each border) to twice the size, which makes the Fourier solution
+/// consistent with the image borders instead of wrapping the left edge onto the right.
+pub fn frankot_chellappa(p: &[f64], q: &[f64], w: usize, h: usize) -> Vec<f64> {
+    let (w2, h2) = (2 * w, 2 * h);
+    let mut pe = vec![Complex64::new(0.0, 0.0); w2 * h2];
+    let mut qe = pe.clone();
+    for y in 0..h2 {
+        let (sy, fy) = if y < h { (y, 1.0) } else { (h2 - 1 - y, -1.0) };
+        for x in 0..w2 {
+            let (sx, fx) = if x < w { (x, 1.0) } else { (w2 - 1 - x, -1.0) };
+            pe[y * w2 + x].re = fx * p[sy * w + sx];
+            qe[y * w2 + x].re = fy * q[sy * w + sx];
+        }
     }
+    super::fft::fft2(&mut pe, w2, h2, false);
+    super::fft::fft2(&mut qe, w2, h2, false);
+    let freq = |k: usize, n: usize| {
+        let k = if k <= n / 2 { k as f64 } else { k as f64 - n as f64 };
+        2.0 * std::f64::consts::PI * k / n as f64
+    };
+    for v in 0..h2 {
+        let wv = freq(v, h2);
+        for u in 0..w2 {
+            let wu = freq(u, w2);
+            let d = wu * wu + wv * wv;
+            let i = v * w2 + u;
+            pe[i] = if d > 0.0 {
+                // Z = (-i·wu·P - i·wv·Q) / (wu² + wv²)
+                let num = pe[i] * Complex64::new(0.0, -wu) + qe[i] * Complex64::new(0.0, -wv);
+                num / d
+            } else {
+                Complex64::new(0.0, 0.0)
+            };
+        }
+    }
+    super::fft::fft2(&mut pe, w2, h2, true);
+    let scale = 1.0 / (w2 * h2) as f64;
+    let mut z = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            z[y * w + x] = pe[y * w2 + x].re * scale;
+        }
+    }
+    z
 }
 
 #[cfg(test)]
@@ -596,17 +614,44 @@ mod tests {
                 albedo: [0.5; 3],
             })
         });
-        let z = frankot_chellappa(&Gradient::from_rgbn(&s, NZ_MIN));
+        let g = Gradient::from_rgbn(&s, NZ_MIN);
+        // The gradient is along y (up); the rows go down.
+        let p: Vec<f64> = g.p.data.iter().map(|&v| f64::from(v)).collect();
+        let q: Vec<f64> = g.q.data.iter().map(|&v| -f64::from(v)).collect();
+        let z = frankot_chellappa(&p, &q, w, h);
         let mut d = Vec::new();
         for row in 0..h {
             for col in 0..w {
                 let (x, y) = synthetic::centred_xy(col, row, w, h);
-                d.push(z.at(col, row) - bump(x, y));
+                d.push(z[row * w + col] as f32 - bump(x, y));
             }
         }
         let off = d.iter().sum::<f32>() / d.len() as f32;
         let worst = d.iter().map(|v| (v - off).abs()).fold(0.0f32, f32::max);
         assert!(worst < 0.12, "worst {worst} (bump height 12)");
+    }
+
+    #[test]
+    fn frankot_chellappa_recovers_a_paraboloid_to_its_borders() {
+        let (w, h) = (48, 40);
+        let z = |x: f64, y: f64| 0.02 * ((x - 20.0).powi(2) + 0.5 * (y - 22.0).powi(2));
+        let mut p = vec![0.0; w * h];
+        let mut q = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                p[y * w + x] = 0.04 * (x as f64 - 20.0);
+                q[y * w + x] = 0.02 * (y as f64 - 22.0);
+            }
+        }
+        let got = frankot_chellappa(&p, &q, w, h);
+        let mean_t: f64 = (0..w * h).map(|i| z((i % w) as f64, (i / w) as f64)).sum::<f64>() / (w * h) as f64;
+        let mut worst = 0.0f64;
+        for i in 0..w * h {
+            let t = z((i % w) as f64, (i / w) as f64) - mean_t;
+            worst = worst.max((got[i] - t).abs());
+        }
+        // Heights span ~0..18; the discrete/continuous derivative mismatch stays small.
+        assert!(worst < 0.6, "worst {worst}");
     }
 
     #[test]
