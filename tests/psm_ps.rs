@@ -78,7 +78,7 @@ fn every_object_solves_without_speckle_at_shadow_boundaries() {
             mask.count()
         );
         // Pixels only one or two lights reach are solved from their shadows too
-        // (`ps::few_lit`), unless their albedo says the shadow is cast: rock's underside
+        // (`ps::pixel::few_lit`), unless their albedo says the shadow is cast: rock's underside
         // and the grey sphere's rim are filled (302 and 37 holes before), and what is left
         // is cast shadow (rock under its ledge, horse between its legs: 98 and 92).
         let allowed = match obj {

@@ -93,7 +93,7 @@ pub fn score(est: &DepthEdges, truth: &DepthEdges, width: usize, height: usize, 
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::edge_eval::*;
 
     #[test]
     fn a_one_pixel_shift_is_within_tolerance_and_a_flipped_direction_is_not_right() {

@@ -20,10 +20,10 @@
 
 use rayon::prelude::*;
 
-use super::kernel::LUMA;
-use super::lanes::{self, L};
-use super::lights::light_rows;
 use crate::cpu::avx2_available;
+use crate::ps::lanes::{self, L};
+use crate::ps::lights::light_rows;
+use crate::ps::pixel::kernel::LUMA;
 use crate::rgbn::DepthEdges;
 use crate::stack::Lights;
 use crate::stack::{Image16, Stack};
@@ -379,7 +379,7 @@ pub fn hysteresis(s: &[f32], w: usize, h: usize, high: f32, low: f32) -> Vec<boo
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::edges::*;
 
     /// Bands see their neighbours' rows through the halo: one band of the whole image
     /// and bands of 1, 2 and 5 rows find the same edges, on a scene with edges in many

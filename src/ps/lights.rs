@@ -149,7 +149,7 @@ pub fn light_rows(stack: &Stack, lights: &Lights) -> Result<LightRows> {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::lights::*;
     use crate::stack::LightSource;
     use crate::stack::{Frame, FrameKind, FrameMeta, Image16};
 

@@ -1,27 +1,28 @@
 //! Photometric stereo: a stack and its lights to an RGBN image.
 //!
-//! The stack stays at native depth. Rows are solved in parallel, each in tiles of a few
-//! dozen pixels gathered into small f32 buffers with the lights innermost ([`tile`]); the
-//! pixel solvers ([`pixel`]) run over those with lane-wise kernels ([`kernel`]). Lights
-//! with positions are solved as near lights ([`near`]): per-pixel directions and
+//! The stack stays at native depth. Rows are solved in parallel ([`solve`]), each in tiles
+//! of a few dozen pixels gathered into small f32 buffers with the lights innermost
+//! ([`tile`]), and written into the image row by row ([`row_out`]). Two engines share
+//! that frame:
+//!
+//! * [`pixel`]: the per-pixel reference solvers (`ls` and `robust`, with [`pixel::few_lit`]
+//!   for pixels that too few lights reach), written once per pixel for clarity; they are
+//!   what the vector engine is tested against, and what it falls back to.
+//! * `lanes`: the vector engine, the same arithmetic on eight pixels at a time in the
+//!   lanes of one vector (`lanes::block` for both methods, `lanes::ls` for the one-pass
+//!   `ls`), built portable and for AVX2 + FMA and AVX-512 behind a run-time check.
+//!
+//! Lights with positions are solved as near lights ([`near`]): per-pixel directions and
 //! inverse-square fall-off from a depth integrated from the normals ([`integrate`]).
 //! Depth edges from the shadows each light casts are a separate stage ([`edges`]);
 //! [`preview`] keeps a live least-squares normal map during capture.
 
-pub(crate) mod block;
 pub mod edge_eval;
 pub mod edges;
-pub mod few_lit;
-pub(crate) mod gather_lanes;
 pub mod integrate;
-pub(crate) mod kernel;
-pub(crate) mod lane_fit;
 pub(crate) mod lanes;
 pub mod lights;
-pub(crate) mod ls_lanes;
 pub mod near;
-pub(crate) mod normal_eq;
-pub(crate) mod passes;
 pub mod pixel;
 pub mod preview;
 pub mod repair;

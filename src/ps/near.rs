@@ -4,12 +4,12 @@
 //! integrate them into a new depth, solve again. Two refinements are enough in practice:
 //! the depth only enters through directions and distances, which change slowly with it.
 
-use super::integrate;
-use super::lights::LightRows;
-use super::solve::{self, Pass, PassCounts};
-use super::tile::NearGeometry;
-use super::Method;
 use crate::geom::Circle;
+use crate::ps::integrate;
+use crate::ps::lights::LightRows;
+use crate::ps::solve::{self, Pass, PassCounts};
+use crate::ps::tile::NearGeometry;
+use crate::ps::Method;
 use crate::rgbn::Rgbn;
 use crate::stack::{Mask, Stack};
 

@@ -12,8 +12,8 @@ use std::path::Path;
 
 use rayon::prelude::*;
 
-use super::kernel::LUMA;
 use crate::geom;
+use crate::ps::pixel::kernel::LUMA;
 use crate::rgbn::{png_out, Rgbn};
 use crate::stack::Image16;
 use crate::stack::Light;
@@ -166,7 +166,7 @@ impl IncrementalLs {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::preview::*;
     use crate::sim::lights::dome_directions;
     use crate::stack::LightSource;
 

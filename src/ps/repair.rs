@@ -9,12 +9,12 @@
 
 use rayon::prelude::*;
 
-use super::kernel::LUMA;
-use super::lights::DirSoa;
-use super::pixel::{self, Scratch};
-use super::solve::{pseudo_inverse, Pass};
-use super::tile::Tile;
 use crate::geom::{self, Vec3};
+use crate::ps::lights::DirSoa;
+use crate::ps::pixel::kernel::LUMA;
+use crate::ps::pixel::{self, Scratch};
+use crate::ps::solve::{pseudo_inverse, Pass};
+use crate::ps::tile::Tile;
 use crate::rgbn::Rgbn;
 
 /// A pixel this far from its neighbours' mean normal is a speckle candidate.
@@ -242,7 +242,7 @@ fn repair_some(pass: &Pass<'_>, out: &mut Rgbn, candidates: Option<&[usize]>) ->
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::repair::*;
     use proptest::prelude::*;
 
     /// A field of normals tilted a few degrees at random, with some pixels masked and

@@ -4,8 +4,8 @@
 //! image rather than into a row of [`PixelResult`]s copied into the image afterwards:
 //! that copy and the clearing of the row would cost about a tenth of `ls`'s time.
 
-use super::lanes::{L, V};
-use super::pixel::PixelResult;
+use crate::ps::lanes::{L, V};
+use crate::ps::pixel::PixelResult;
 
 /// The pixels one kernel call solves: `i0 .. i0 + n` of the image (one row segment),
 /// those with `want[p]`, each stored at column `col0 + p` of the output row.
@@ -54,7 +54,7 @@ impl std::ops::Add for PassCounts {
 #[derive(Debug, Default)]
 pub struct RowsDone {
     pub counts: PassCounts,
-    /// Image indices of the pixels [`super::few_lit`] solved.
+    /// Image indices of the pixels [`crate::ps::pixel::few_lit`] solved.
     pub few_lit: Vec<usize>,
 }
 
@@ -80,8 +80,8 @@ pub struct RowOut<'a> {
     pub conf: &'a mut [f32],
     pub inl: &'a mut [u16],
     pub counts: PassCounts,
-    /// The columns of the pixels [`super::few_lit`] solved, for
-    /// [`super::few_lit::refuse_implausible`] once the whole image is in.
+    /// The columns of the pixels [`crate::ps::pixel::few_lit`] solved, for
+    /// [`crate::ps::pixel::few_lit::refuse_implausible`] once the whole image is in.
     pub few_lit: Vec<usize>,
 }
 
@@ -218,7 +218,7 @@ struct FullBlock<'r> {
 #[target_feature(enable = "avx2")]
 #[inline]
 fn interleave3(v: &[V; 3], out: &mut [[f32; 3]]) {
-    use super::lanes::from_lanes;
+    use crate::ps::lanes::from_lanes;
     use std::arch::x86_64::*;
     let out = &mut out[..L];
     let (x, y, z) = (from_lanes(v[0]), from_lanes(v[1]), from_lanes(v[2]));
@@ -268,7 +268,7 @@ fn put_full_avx2(out: FullBlock<'_>, normal: &[V; 3], albedo: &[V; 3], conf: &V,
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::row_out::*;
 
     /// A row's buffers of `w` pixels, every value `fill` (masks false, inliers 0).
     #[derive(Debug, Clone, PartialEq)]

@@ -1,24 +1,24 @@
 //! One solve pass over the image: rows in parallel (rayon), each row in tiles of
 //! [`TILE_PX`] pixels gathered from the native-depth frames and solved lane-wise
 //! ([`block`]), each pixel stored straight into the output image's row
-//! ([`super::row_out`]; no per-pixel allocation).
+//! ([`crate::ps::row_out`]; no per-pixel allocation).
 
 use rayon::prelude::*;
 
-use super::block::{self, IrlsPlanes, LaneTile, Op, TileJob, TILE_PX};
-use super::gather_lanes::GatherLights;
-use super::lights::{DirSoa, LightRows};
-use super::ls_lanes::LsLights;
-use super::pixel::{self, PixelResult, Scratch};
-use super::row_out::{RowOut, RowsDone, Span};
-use super::tile::{NearGeometry, Tile};
-use super::Method;
 use crate::geom::Circle;
 use crate::geom::{self, Vec3};
+use crate::ps::lanes::block::{self, IrlsPlanes, LaneTile, Op, TileJob, TILE_PX};
+use crate::ps::lanes::gather::GatherLights;
+use crate::ps::lanes::ls::LsLights;
+use crate::ps::lights::{DirSoa, LightRows};
+use crate::ps::pixel::{self, PixelResult, Scratch};
+use crate::ps::row_out::{RowOut, RowsDone, Span};
+use crate::ps::tile::{NearGeometry, Tile};
+use crate::ps::Method;
 use crate::rgbn::Rgbn;
 use crate::stack::{Mask, Stack};
 
-pub use super::row_out::PassCounts;
+pub use crate::ps::row_out::PassCounts;
 
 /// The rows of (LᵀL)⁻¹Lᵀ as three padded arrays, or `None` when the lights are degenerate.
 pub fn pseudo_inverse(dirs: &[Vec3]) -> Option<DirSoa> {
@@ -155,9 +155,9 @@ pub fn run_lanes(pass: &Pass<'_>, out: &mut Rgbn, portable: bool) -> PassCounts 
         .reduce(RowsDone::default, RowsDone::merge);
     let mut counts = done.counts;
     if pass.method == Method::Robust {
-        counts.solved -= super::few_lit::refuse_implausible(out, &done.few_lit);
+        counts.solved -= crate::ps::pixel::few_lit::refuse_implausible(out, &done.few_lit);
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
-        counts.repaired += super::repair::repair_twice(pass, out);
+        counts.repaired += crate::ps::repair::repair_twice(pass, out);
     }
     counts
 }
@@ -223,10 +223,10 @@ pub fn run_reference(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
         .reduce(RowsDone::default, RowsDone::merge);
     let mut counts = done.counts;
     if pass.method == Method::Robust {
-        counts.solved -= super::few_lit::refuse_implausible(out, &done.few_lit);
+        counts.solved -= crate::ps::pixel::few_lit::refuse_implausible(out, &done.few_lit);
         // Two sweeps: a repaired pixel can give its neighbour the consensus it lacked.
         for _ in 0..2 {
-            counts.repaired += super::repair::repair(pass, out);
+            counts.repaired += crate::ps::repair::repair(pass, out);
         }
     }
     counts

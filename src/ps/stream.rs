@@ -34,7 +34,7 @@ pub fn sum_all(stack: &Stack) -> u64 {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::stream::*;
     use crate::stack::{Frame, FrameKind, FrameMeta, Image16};
 
     #[test]

@@ -1,12 +1,12 @@
 //! A tile: a run of pixels of one row, gathered from the native-depth frames into small
 //! f32 buffers with the lights innermost. Only a tile's worth of samples is ever held as
 //! f32 (a few tens of kB, in cache), never the stack. The main solve uses the lane-wise
-//! tiles of [`super::block`]; this layout serves the speckle repair and the per-pixel
-//! reference ([`super::solve::run_reference`]).
+//! tiles of [`crate::ps::lanes::block`]; this layout serves the speckle repair and the per-pixel
+//! reference ([`crate::ps::solve::run_reference`]).
 
-use super::lights::{padded, Dirs, LightRows};
-use super::pixel::PixelIn;
 use crate::geom::{self, Vec3};
+use crate::ps::lights::{padded, Dirs, LightRows};
+use crate::ps::pixel::PixelIn;
 use crate::stack::Stack;
 
 /// Pixels per tile, for both engines (a multiple of the vector lanes): 64 pixels x 48

@@ -26,10 +26,16 @@ pub fn write_channels(path: &Path, width: usize, height: usize, channels: &[(&st
         .iter()
         .map(|(name, data)| AnyChannel::new(*name, FlatSamples::F32(data.to_vec())))
         .collect();
+    // Blocks compress in parallel; in increasing order they are written in image order
+    // whatever order they finish in, so the same image always gives the same bytes.
+    let encoding = Encoding {
+        line_order: LineOrder::Increasing,
+        ..Encoding::FAST_LOSSLESS
+    };
     let layer = Layer::new(
         (width, height),
         LayerAttributes::named("rgbn"),
-        Encoding::FAST_LOSSLESS,
+        encoding,
         AnyChannels::sort(list.into()),
     );
     let mut buf = Cursor::new(Vec::new());
@@ -173,6 +179,24 @@ mod tests {
                 assert!((back.normal[i][c] - r.normal[i][c]).abs() < 1e-6);
                 assert!((back.albedo[i][c] - r.albedo[i][c]).abs() < 1e-6);
             }
+        }
+    }
+
+    #[test]
+    fn the_same_image_always_gives_the_same_bytes() {
+        // Enough blocks that the parallel compression finishes them out of order.
+        let (w, h) = (512, 384);
+        let noise: Vec<f32> = (0..w * h)
+            .map(|i| ((i as f32 * 12.9898).sin() * 43758.547).fract())
+            .collect();
+        let d = tempfile::tempdir().unwrap();
+        let first = d.path().join("first.exr");
+        write_channels(&first, w, h, &[("a", &noise), ("b", &noise)]).unwrap();
+        let want = std::fs::read(&first).unwrap();
+        for k in 0..6 {
+            let p = d.path().join(format!("again-{k}.exr"));
+            write_channels(&p, w, h, &[("a", &noise), ("b", &noise)]).unwrap();
+            assert!(std::fs::read(&p).unwrap() == want, "write {k} differs from the first");
         }
     }
 }

@@ -2,9 +2,9 @@
 //! and the count of w > 0, per lane. Every fit of the robust solver and the IRLS
 //! rounds are one of these, so they are a large part of its time.
 
-use super::lane_fit::D;
-use super::lanes::{vs, Splat, F8, L, ONE, V, Z, ZF};
-use super::lights::LightRows;
+use crate::ps::lanes::fit::D;
+use crate::ps::lanes::{vs, Splat, F8, L, ONE, V, Z, ZF};
+use crate::ps::lights::LightRows;
 
 /// The packed sums: a (xx, xy, xz, yy, yz, zz), b, count.
 pub type Sums = ([V; 6], [V; 3], V);
@@ -12,7 +12,7 @@ pub type Sums = ([V; 6], [V; 3], V);
 /// The weights of one set of normal equations: a plane of weights, one per light, or
 /// 1 where the grey is above a per-lane threshold and 0 elsewhere, or 1 where it is
 /// above one threshold and not above another. The robust solver's fits over the usable
-/// and the unshadowed samples are the second kind (see [`super::block`]: unusable
+/// and the unshadowed samples are the second kind (see [`crate::ps::lanes::block`]: unusable
 /// samples carry a grey of −1), and its darker-half start the third, so they need no
 /// plane of their own.
 #[derive(Debug, Clone, Copy)]
@@ -272,7 +272,7 @@ const BAND: u8 = 2;
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
 fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upto: V) -> (Sums, V) {
-    use super::lanes::{from_lanes, lanes_of, to_lanes};
+    use crate::ps::lanes::{from_lanes, lanes_of, to_lanes};
     use std::arch::x86_64::*;
     let z = _mm256_setzero_ps();
     let one = _mm256_set1_ps(1.0);
@@ -326,7 +326,7 @@ fn shared_avx2<const MODE: u8>(outer: &[Products], g: &[V], w: &[V], thr: V, upt
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::lanes::normal_eq::*;
     use crate::ps::pixel::SCALE_FLOOR;
     use proptest::prelude::*;
 
@@ -381,7 +381,7 @@ mod tests {
                 } else {
                     band_eq_any::<false>(&outer, [&[], &[], &[]], &g, above, upto)
                 };
-                let fit = crate::ps::lane_fit::solve(&a, &c);
+                let fit = crate::ps::lanes::fit::solve(&a, &c);
                 let q = band_squares(&a, &c, g2, &fit.b);
                 let (want_cnt, want_q) = direct(&dirs, &g, above, upto, &fit.b);
                 for l in 0..L {

@@ -15,16 +15,16 @@
 //! The blocks of a tile take their rounds in turn, so that one block's passes run while
 //! another's 3×3 solve and square roots complete.
 
-use super::super::lane_fit::{self, Fit, Unit, D, DZ};
-use super::super::lanes::{F8, L, ONE, V, Z, ZF};
-use super::super::normal_eq::{band_eq_any, band_squares, normal_eq_any, Weights};
-use super::super::passes::{base_squares_pass, weight_pass, WeightConsts};
-use super::super::pixel::{
+use crate::ps::lanes::block::{dirs_of, finish_pass, results, LaneTile, BLOCKS};
+use crate::ps::lanes::fit::{self as lane_fit, Fit, Unit, D, DZ};
+use crate::ps::lanes::normal_eq::{band_eq_any, band_squares, normal_eq_any, Weights};
+use crate::ps::lanes::passes::{base_squares_pass, weight_pass, WeightConsts};
+use crate::ps::lanes::{F8, L, ONE, V, Z, ZF};
+use crate::ps::pixel::{
     CONVERGED, FLOOR_FRAC, MAX_ITERS, MIN_REDUNDANT, MIN_SHADING, SCALE_FLOOR, SPECULAR_CONE_COS, TUKEY_C,
     TUKEY_SPECULAR,
 };
-use super::super::row_out::RowOut;
-use super::{dirs_of, finish_pass, results, LaneTile, BLOCKS};
+use crate::ps::row_out::RowOut;
 
 /// Where a block's lanes start reweighting: the darker half of the base samples (specular
 /// light only ever adds) where there are enough of them and they give a fit, else every
@@ -120,7 +120,7 @@ fn start_upto(dark: &[bool; L], mean: V) -> V {
 }
 
 /// A start weight: 1 for a base sample (above `floor`) not above `upto` (the mean for a
-/// darker-half start, +∞ otherwise), as `super::pixel`'s IRLS forms them.
+/// darker-half start, +∞ otherwise), as `crate::ps::lanes::block::pixel`'s IRLS forms them.
 #[inline(always)]
 fn start_weight(g: F8, floor: F8, upto: F8) -> F8 {
     g.gt_select(upto, ZF, g.gt_select(floor, ONE, ZF))
@@ -180,7 +180,7 @@ impl IrlsPlanes {
 ///
 /// The scale of a redundant lane (at least [`MIN_REDUNDANT`] base samples) is the
 /// weighted rms residual σ² = Σ w·r² / Σ w of the current normal over the weights that
-/// gave it (as `super::pixel`'s IRLS). That needs no pass of its own: the new normal b′
+/// gave it (as `crate::ps::lanes::block::pixel`'s IRLS). That needs no pass of its own: the new normal b′
 /// minimises the weighted squares Q(b) = Σ w·(g − b·l)², a quadratic with Hessian
 /// A = Σ w·l·lᵀ (the normal equations just summed), so Q(b′) = Q(b) − (b′ − b)ᵀA(b′ − b),
 /// where Q(b) is summed by the weight pass as it forms w, and Σ w = trace A (unit light
@@ -436,7 +436,7 @@ fn finish<const FMA: bool>(t: &LaneTile, rw: &Reweight, planes: &mut IrlsPlanes,
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::lanes::block::irls::*;
     use proptest::prelude::*;
 
     proptest! {

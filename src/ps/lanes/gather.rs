@@ -2,23 +2,23 @@
 //!
 //! The gather turns each light's eight interleaved u16 RGB samples into the tile's f32
 //! planes (RGB over the light's intensity, and the BT.601 grey, which is −1 where a
-//! channel is clipped: see [`super::block`]) and sums the least-squares projection on
+//! channel is clipped: see [`crate::ps::lanes::block`]) and sums the least-squares projection on
 //! the way. Written on the lane type, each light cost about
 //! a hundred instructions: the light's constants looked up through the stack's frames,
 //! bounds checks, the zeroing of a padding buffer for partial blocks and the projection
 //! sums spilled to the stack. Here the per-light constants sit in one array, the frames'
 //! samples in another, and the four sums stay in registers.
 
-use super::kernel::LUMA;
-use super::lanes::{Splat, V};
-use super::lights::LightRows;
+use crate::ps::lanes::{Splat, V};
+use crate::ps::lights::LightRows;
+use crate::ps::pixel::kernel::LUMA;
 use crate::stack::Stack;
 
 /// Per light, what the gather reads: the frame's samples and its constants.
 #[derive(Debug, Clone)]
 pub struct GatherLights<'a> {
     pub data: Vec<&'a [u16]>,
-    /// The length of the shortest of `data` (see [`super::lanes::check_block`]).
+    /// The length of the shortest of `data` (see [`crate::ps::lanes::check_block`]).
     pub shortest: usize,
     /// `1/e_c` (3), `LUMA_c/e_c` (3) and the pseudo-inverse row (3; zero without one).
     pub consts: Vec<[Splat; 9]>,
@@ -33,7 +33,7 @@ impl<'a> GatherLights<'a> {
             .iter()
             .map(|&f| stack.frames[f].image.data.as_slice())
             .collect();
-        let shortest = super::lanes::shortest(data.iter().copied());
+        let shortest = crate::ps::lanes::shortest(data.iter().copied());
         let rgb = rows.frame.iter().all(|&f| stack.frames[f].image.channels == 3);
         let consts = rows
             .inv_rgb
@@ -92,7 +92,7 @@ macro_rules! gather_block {
         #[target_feature(enable = $features)]
         #[inline(never)]
         pub fn $name(gl: &GatherLights<'_>, at: usize, ahead: usize, clip: f32, out: BlockPlanes<'_>) -> BlockSums {
-            use super::lanes::{check_block, from_lanes, lanes_of, prefetch, rgb_avx2, rgb_block_unchecked, to_lanes};
+            use crate::ps::lanes::{check_block, from_lanes, lanes_of, prefetch, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let clipv = _mm256_set1_ps(clip);

@@ -17,7 +17,7 @@
 //! `tests/ps_bars.rs::every_kernel_build_gives_the_same_normals` hold them to the
 //! per-pixel reference and to the portable build).
 
-use super::lanes::{dot3, f8s, vs, F8, ONE, V, ZF};
+use crate::ps::lanes::{dot3, f8s, vs, F8, ONE, V, ZF};
 
 /// Phase 1's fused pass: per-lane constants.
 #[derive(Debug, Clone, Copy)]
@@ -86,7 +86,7 @@ pub fn base_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c:
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
 pub fn base_pass_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], c: &BaseConsts) -> BaseSums {
-    use super::lanes::{from_lanes, lanes_of, to_lanes};
+    use crate::ps::lanes::{from_lanes, lanes_of, to_lanes};
     use std::arch::x86_64::*;
     let k = grey.len();
     let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
@@ -150,7 +150,7 @@ pub fn base_squares_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], b: [V; 3],
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
 pub fn base_squares_pass_avx2(dir: [&[V]; 3], grey: &[V], b: [V; 3], floor: V) -> V {
-    use super::lanes::{from_lanes, to_lanes};
+    use crate::ps::lanes::{from_lanes, to_lanes};
     use std::arch::x86_64::*;
     let k = grey.len();
     let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
@@ -238,7 +238,7 @@ pub fn weight_pass<const FMA: bool>(dir: [&[V]; 3], grey: &[V], w: &[V], next: &
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
 pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: &WeightConsts) -> V {
-    use super::lanes::{from_lanes, to_lanes};
+    use crate::ps::lanes::{from_lanes, to_lanes};
     use std::arch::x86_64::*;
     let k = grey.len();
     let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
@@ -291,7 +291,7 @@ pub fn weight_pass_avx2(dir: [&[V]; 3], grey: &[V], w: &[V], next: &mut [V], c: 
 #[target_feature(enable = "avx2,fma")]
 #[inline(never)]
 pub fn weighted_finish_avx2(dir: [&[V]; 3], grey: &[V], rgb: [&[V]; 3], w: &[V], n: [V; 3], rho: V) -> [V; 7] {
-    use super::lanes::{from_lanes, to_lanes};
+    use crate::ps::lanes::{from_lanes, to_lanes};
     use std::arch::x86_64::*;
     let k = grey.len();
     let (xs, ys, zs) = (&dir[0][..k], &dir[1][..k], &dir[2][..k]);
@@ -344,7 +344,7 @@ fn albedo_sums(
     s: std::arch::x86_64::__m256,
     rgb: [V; 3],
 ) -> [std::arch::x86_64::__m256; 4] {
-    use super::lanes::from_lanes;
+    use crate::ps::lanes::from_lanes;
     use std::arch::x86_64::*;
     [
         _mm256_fmadd_ps(ws, from_lanes(rgb[0]), acc[0]),

@@ -5,12 +5,12 @@
 //! instructions a block: the compiler split some of its vectors into 128-bit halves,
 //! kept the sums and the products on the stack, and broadcast every constant of LᵀL
 //! for each block. At 32 lights that was more than a third of `ls`'s instructions. The
-//! arithmetic is [`super::finish`]'s, operation for operation, so the two give the same
+//! arithmetic is [`crate::ps::lanes::ls::finish`]'s, operation for operation, so the two give the same
 //! bits (`tests::avx2_matches_the_lane_type`).
 
-use super::super::lanes::{from_lanes, to_lanes, Splat, L, V};
-use super::super::row_out::{LaneValues, RowOut};
-use super::{behind_avx2, behind_avx512, clipped, LsLights, Sums};
+use crate::ps::lanes::ls::{behind_avx2, behind_avx512, clipped, LsLights, Sums};
+use crate::ps::lanes::{from_lanes, to_lanes, Splat, L, V};
+use crate::ps::row_out::{LaneValues, RowOut};
 use std::arch::x86_64::*;
 
 /// The finish's constants, stored pre-broadcast (see [`Splat`]) so that every
@@ -41,7 +41,7 @@ impl FinishConsts {
     }
 }
 
-/// `a·x + b·y + c·z` in the order of [`super::super::lanes::dot3`].
+/// `a·x + b·y + c·z` in the order of [`crate::ps::lanes::dot3`].
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 fn dot3(a: [__m256; 3], x: __m256, y: __m256, z: __m256) -> __m256 {
@@ -54,7 +54,7 @@ fn k(s: &Splat) -> __m256 {
     from_lanes(s.0)
 }
 
-/// `vᵀMv` for the packed symmetric `m`, as [`super::quad`].
+/// `vᵀMv` for the packed symmetric `m`, as [`crate::ps::lanes::ls::quad`].
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 fn quad(m: &[Splat; 6], v: [__m256; 3]) -> __m256 {
@@ -86,7 +86,7 @@ fn least(v: __m256) -> f32 {
 
 macro_rules! block_finish {
     ($name:ident, $features:literal, $behind:ident) => {
-        /// [`super::finish`] of the full RGB block `p0` (eight pixels, every frame with
+        /// [`crate::ps::lanes::ls::finish`] of the full RGB block `p0` (eight pixels, every frame with
         /// three channels), into column `col0 + p0` of `out` where `want`.
         #[target_feature(enable = $features)]
         #[inline(never)]
@@ -214,11 +214,11 @@ block_finish!(finish_avx512, "avx2,fma,avx512f,avx512vl", behind_avx512);
 
 #[cfg(test)]
 mod tests {
-    use super::super::super::light_rows;
-    use super::super::super::solve::pseudo_inverse;
-    use super::super::{finish, sums, BlockAt, LsLights, Sums};
-    use super::finish_avx2;
+    use crate::ps::lanes::ls::finish_avx2::finish_avx2;
+    use crate::ps::lanes::ls::{finish, sums, BlockAt, LsLights, Sums};
+    use crate::ps::light_rows;
     use crate::ps::row_out::RowOut;
+    use crate::ps::solve::pseudo_inverse;
     use crate::sim::synth;
     use crate::stack::Stack;
 

@@ -1,6 +1,6 @@
 //! `--method ls` with distant lights in one pass over the samples.
 //!
-//! The baseline (see [`super::pixel::solve_ls`]) is a projection of the clamped grey
+//! The baseline (see [`crate::ps::pixel::solve_ls`]) is a projection of the clamped grey
 //! followed by the per-channel albedo with the normal held fixed, which reads every
 //! sample twice. Everything it needs is a sum over the lights that can be taken before
 //! the normal is known:
@@ -16,10 +16,10 @@
 //! with one dot product; the others (near the rim) subtract the lights behind them in a
 //! second pass over their samples, which are still in cache.
 
-use super::kernel::LUMA;
-use super::lanes::{dot3, gt_bits, lane_bits, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
-use super::lights::LightRows;
-use super::row_out::{LaneValues, RowOut, Span};
+use crate::ps::lanes::{dot3, gt_bits, lane_bits, load_rgb, prefetch, Splat, F8, L, ONE, V, Z, ZF};
+use crate::ps::lights::LightRows;
+use crate::ps::pixel::kernel::LUMA;
+use crate::ps::row_out::{LaneValues, RowOut, Span};
 use crate::stack::Stack;
 
 #[cfg(target_arch = "x86_64")]
@@ -291,7 +291,7 @@ macro_rules! block_sums {
             simd: &[bool],
             sums: &mut [Sums],
         ) {
-            use super::lanes::{check_block, from_lanes, rgb_avx2, rgb_block_unchecked, to_lanes};
+            use crate::ps::lanes::{check_block, from_lanes, rgb_avx2, rgb_block_unchecked, to_lanes};
             use std::arch::x86_64::*;
             let one = _mm256_set1_ps(1.0);
             for (b, (acc, _)) in sums.iter_mut().zip(simd).enumerate().filter(|(_, (_, &s))| s) {
@@ -348,7 +348,7 @@ macro_rules! behind_lights {
         #[target_feature(enable = $features)]
         #[inline(never)]
         fn $name(srcs: &[(&[u16], usize)], lights: &[Wide], p0: usize, nv: [V; 3], live: u32) -> [V; 4] {
-            use super::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes};
+            use crate::ps::lanes::{from_lanes, rgb_avx2, rgb_block, to_lanes};
             use std::arch::x86_64::*;
             let z = _mm256_setzero_ps();
             let [nx, ny, nz] = [from_lanes(nv[0]), from_lanes(nv[1]), from_lanes(nv[2])];
@@ -430,7 +430,7 @@ pub fn solve<const FMA: bool>(
         })
         .collect();
     let rgb = srcs.iter().all(|&(_, ch)| ch == 3);
-    let shortest = super::lanes::shortest(srcs.iter().map(|&(s, _)| s));
+    let shortest = crate::ps::lanes::shortest(srcs.iter().map(|&(s, _)| s));
     #[cfg(target_arch = "x86_64")]
     let avx512 = FMA && crate::cpu::avx512_available();
     // The samples are summed a chunk of the row at a time, [`GROUP`] lights at a

@@ -5,8 +5,8 @@
 //! Sums are formed in f32 (at most a few hundred terms of values near 1, so the rounding
 //! is far below sensor noise) and the 3x3 system is solved in f64.
 
-use super::lights::{Dirs, LANES};
 use crate::geom::{self, Vec3};
+use crate::ps::lights::{Dirs, LANES};
 
 /// BT.601 luma, the DiLiGenT grey definition.
 pub const LUMA: [f32; 3] = [0.2989, 0.5870, 0.1140];
@@ -174,8 +174,8 @@ pub fn finish_sums(d: Dirs<'_>, n: [f32; 3], b: [f32; 3], w: &[f32], g: &[f32], 
 
 #[cfg(test)]
 mod tests {
-    use super::super::lights::DirSoa;
-    use super::*;
+    use crate::ps::lights::DirSoa;
+    use crate::ps::pixel::kernel::*;
 
     #[test]
     fn normal_equations_match_a_direct_sum() {

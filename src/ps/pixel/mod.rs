@@ -20,10 +20,11 @@
 //! lights lie in one plane ([`MIN_OFF_PLANE`]), goes to [`few_lit`], which also uses what
 //! its shadowed samples say.
 
-use super::few_lit;
-use super::kernel;
-use super::lights::Dirs;
+pub mod few_lit;
+pub(crate) mod kernel;
+
 use crate::geom::{self, Vec3};
+use crate::ps::lights::Dirs;
 
 /// Shadow floor: samples darker than this fraction of the albedo are shadow.
 pub const FLOOR_FRAC: f32 = 0.05;
@@ -415,8 +416,8 @@ fn irls(px: &PixelIn<'_>, s: &mut Scratch, mut b: Vec3, darker_start: bool) -> P
 
 #[cfg(test)]
 mod tests {
-    use super::super::lights::{padded, DirSoa};
-    use super::*;
+    use crate::ps::lights::{padded, DirSoa};
+    use crate::ps::pixel::*;
     use crate::sim::lights::dome_directions;
 
     struct Px {
@@ -501,7 +502,7 @@ mod tests {
         let n = geom::normalize([-0.3, 0.2, 0.9]).unwrap();
         let mut px = Px::new(n, 0.6, &dirs);
         px.set(2, 0.0);
-        let pinv = super::super::solve::pseudo_inverse(&dirs).unwrap();
+        let pinv = crate::ps::solve::pseudo_inverse(&dirs).unwrap();
         let mut s = Scratch::new(padded(dirs.len()));
         let a = solve_ls(&px.view(), None, &mut s).normal.unwrap();
         let b = solve_ls(&px.view(), Some(pinv.view()), &mut s).normal.unwrap();

@@ -1,7 +1,16 @@
-//! Eight pixels in the lanes of one vector: the type every lane-wise solver is written
-//! in. Each operation is a fixed 8-element loop that the compiler turns into one vector
-//! instruction (one AVX2 register, or two SSE ones), so kernels read as scalar formulas
-//! on whole lanes and stay free of `unsafe` intrinsics.
+//! The vector engine: eight pixels in the lanes of one vector. This file holds the lane
+//! type every lane-wise solver is written in: each operation is a fixed 8-element loop
+//! that the compiler turns into one vector instruction (one AVX2 register, or two SSE
+//! ones), so kernels read as scalar formulas on whole lanes and stay free of `unsafe`
+//! intrinsics. The solvers are [`block`] (a tile of both methods) and [`ls`] (`ls` in one
+//! pass), built from [`gather`], [`normal_eq`], [`passes`] and [`fit`].
+
+pub(crate) mod block;
+pub(crate) mod fit;
+pub(crate) mod gather;
+pub(crate) mod ls;
+pub(crate) mod normal_eq;
+pub(crate) mod passes;
 
 /// Pixels per lane block: eight f32 fill one AVX2 register.
 pub const L: usize = 8;
@@ -447,7 +456,7 @@ pub fn prefetch(s: &[u16], at: usize) {
 
 #[cfg(test)]
 mod tests {
-    use super::{gt_bits, lane_bits, F8, L};
+    use crate::ps::lanes::{gt_bits, lane_bits, F8, L};
     use proptest::prelude::*;
 
     /// Any f32, with NaN, both zeros and the infinities drawn often.

@@ -9,7 +9,7 @@
 //! lane. The arithmetic is that of [`crate::geom::solve3`] and
 //! [`crate::geom::normalize`], lane by lane.
 
-use super::lanes::{L, V, Z};
+use crate::ps::lanes::{L, V, Z};
 
 /// Eight f64 lanes.
 pub type D = [f64; L];
@@ -169,8 +169,8 @@ pub fn solve_with_spread(a: &[V; 6], b: &[V; 3]) -> (Fit, V) {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use crate::geom;
+    use crate::ps::lanes::fit::*;
 
     /// The lane-wise solve and unit normal agree with `geom::solve3` / `normalize` to
     /// f32 precision, singular lanes included.

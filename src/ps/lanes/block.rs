@@ -1,8 +1,8 @@
-//! The lane-wise solvers: the same arithmetic as [`super::pixel`], run on [`L`] pixels at
+//! The lane-wise solvers: the same arithmetic as [`crate::ps::pixel`], run on [`L`] pixels at
 //! once with the pixels in the vector lanes and the lights as the outer loop. Every pass
 //! over the lights is then straight-line vector code (one accumulator register per sum,
 //! no horizontal sums, no per-light branches), and the 3x3 solves are done lane-wise in
-//! f32 between passes ([`super::lane_fit`]).
+//! f32 between passes ([`crate::ps::lanes::fit`]).
 //!
 //! A tile of [`TILE_PX`] pixels is gathered once from the native-depth frames into f32
 //! planes `[light][lane]` per block of [`L`] pixels (grey, RGB), in L1/L2. For `robust`
@@ -21,22 +21,22 @@
 //! compiles them twice: portable (the x86-64 baseline, SSE) and with AVX2 + FMA behind a
 //! run-time CPU check.
 
-use super::few_lit;
-use super::gather_lanes::GatherLights;
-#[cfg(target_arch = "x86_64")]
-use super::gather_lanes::{gather_block_avx2, gather_block_avx512, BlockPlanes};
-use super::kernel::LUMA;
-use super::lane_fit::{self, Fit, Unit, DZ};
-use super::lanes::{dot3, f8s, lane_bits, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
-use super::lights::LightRows;
-use super::ls_lanes::{self, LsLights};
-use super::normal_eq::{above_eq_any, normal_eq_any, outer_products, NormalEq, Products, Weights};
-use super::passes::{base_pass, BaseConsts};
-use super::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, MIN_OFF_PLANE, SCALE_FLOOR};
-use super::row_out::{LaneValues, RowOut, Span};
-use super::tile::NearGeometry;
-pub use super::tile::TILE_PX;
 use crate::cpu::avx2_available;
+use crate::ps::lanes::fit::{self as lane_fit, Fit, Unit, DZ};
+use crate::ps::lanes::gather::GatherLights;
+#[cfg(target_arch = "x86_64")]
+use crate::ps::lanes::gather::{gather_block_avx2, gather_block_avx512, BlockPlanes};
+use crate::ps::lanes::ls::{self as ls_lanes, LsLights};
+use crate::ps::lanes::normal_eq::{above_eq_any, normal_eq_any, outer_products, NormalEq, Products, Weights};
+use crate::ps::lanes::passes::{base_pass, BaseConsts};
+use crate::ps::lanes::{dot3, f8s, lane_bits, load_rgb, prefetch, splats, vs, F8, L, ONE, V, Z, ZF};
+use crate::ps::lights::LightRows;
+use crate::ps::pixel::few_lit;
+use crate::ps::pixel::kernel::LUMA;
+use crate::ps::pixel::{PixelResult, CLEAN_MAX_SIGMA, CLEAN_RMS, DARK_ALBEDO, FLOOR_FRAC, MIN_OFF_PLANE, SCALE_FLOOR};
+use crate::ps::row_out::{LaneValues, RowOut, Span};
+use crate::ps::tile::NearGeometry;
+pub use crate::ps::tile::TILE_PX;
 pub use irls::IrlsPlanes;
 use irls::{irls_start, Reweight};
 
@@ -61,7 +61,7 @@ pub struct LaneTile {
     /// Light directions: `k` entries (broadcast, distant lights) or one plane per block.
     dir: [Vec<V>; 3],
     near: bool,
-    /// Shared lights' products for [`super::normal_eq::normal_eq_shared`] (empty for near
+    /// Shared lights' products for [`crate::ps::lanes::normal_eq::normal_eq_shared`] (empty for near
     /// lights).
     outer: Vec<Products>,
     /// Per block, from the gather (distant lights only): the pseudo-inverse projection
@@ -110,7 +110,7 @@ impl LaneTile {
     }
 
     /// Near lights: per-pixel directions from the pixel's surface point and samples scaled
-    /// by r²/r₀² (the same arithmetic as [`super::tile::Tile::apply_near`]).
+    /// by r²/r₀² (the same arithmetic as [`crate::ps::tile::Tile::apply_near`]).
     pub fn apply_near(&mut self, geo: &NearGeometry<'_>, width: usize, i0: usize) {
         let k = self.k;
         for p in 0..self.len {
@@ -256,7 +256,7 @@ pub(super) struct Finish {
 }
 
 /// Every lane's result from its finish sums: the albedo per channel, the confidence and the
-/// inlier count, lane-wise (as [`super::pixel`]'s `finish`, in f32 vectors instead of f64
+/// inlier count, lane-wise (as [`crate::ps::pixel`]'s `finish`, in f32 vectors instead of f64
 /// per lane: that was 166 instructions per block; masked where the lane has no normal).
 #[inline(always)]
 fn results(f: &Finish, u: &Unit) -> Results {
@@ -323,7 +323,7 @@ fn finish_pass<const FMA: bool>(
         // which run after a run-time AVX2 + FMA check.
         #[allow(unsafe_code)]
         let [n0, n1, n2, den, wsum, res2, inliers] =
-            unsafe { super::passes::weighted_finish_avx2(d, g, rgb, w, n, rho) };
+            unsafe { crate::ps::lanes::passes::weighted_finish_avx2(d, g, rgb, w, n, rho) };
         return Finish {
             num: [n0, n1, n2],
             den,
@@ -762,10 +762,10 @@ pub fn dispatch(
 
 #[cfg(test)]
 mod tests {
-    use super::super::solve::{self, Pass};
-    use super::super::tile::NearGeometry;
-    use super::super::{light_rows, LightRows, Method};
     use crate::geom;
+    use crate::ps::solve::{self, Pass};
+    use crate::ps::tile::NearGeometry;
+    use crate::ps::{light_rows, LightRows, Method};
     use crate::rgbn::Rgbn;
     use crate::sim::synth;
     use crate::stack::Stack;

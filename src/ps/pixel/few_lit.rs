@@ -41,9 +41,9 @@
 
 use rayon::prelude::*;
 
-use super::kernel::LUMA;
-use super::pixel::PixelResult;
 use crate::geom::{self, Vec3};
+use crate::ps::pixel::kernel::LUMA;
+use crate::ps::pixel::PixelResult;
 use crate::rgbn::Rgbn;
 
 /// The weight of a shadowed sample whose light the fit already faces away from: small
@@ -267,7 +267,7 @@ pub fn refuse_implausible(out: &mut Rgbn, solved: &[usize]) -> usize {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use crate::ps::pixel::few_lit::*;
 
     /// Twelve lights in a 30° cone about a direction 35° above the view (an axis light
     /// and a ring of eleven), as a dome that lights from the front and above; the normal
@@ -352,7 +352,7 @@ mod tests {
         assert!(solve(cast.len(), |j| Some(cast[j]), f).normal.is_none());
     }
 
-    /// The shadow floor of [`super::super::pixel`]: 5% of the grey albedo.
+    /// The shadow floor of [`crate::ps::pixel`]: 5% of the grey albedo.
     fn floor() -> f32 {
         0.05 * (0.2989 * ALBEDO[0] + 0.587 * ALBEDO[1] + 0.114 * ALBEDO[2])
     }
