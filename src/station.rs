@@ -3,10 +3,12 @@
 //! one [`SimWorld`] so that the camera sees the light the dome turned on.
 
 use std::path::Path;
+use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 use crate::camera::replay::ReplayCamera;
 use crate::camera::Camera;
+use crate::capture::{self, CaptureOptions, CaptureReport, FrameEvent};
 use crate::dome::serial::{SerialDome, SerialOptions};
 use crate::dome::{manual::ManualDome, Dome};
 use crate::sim::camera::SimCamera;
@@ -19,6 +21,8 @@ pub struct Devices {
     pub camera: Box<dyn Camera>,
     pub dome: Box<dyn Dome>,
     pub world: Option<Arc<SimWorld>>,
+    /// Whether the camera is the simulator's (its frames then have a ground truth).
+    pub sim_camera: bool,
     /// What a real camera reported when it was opened (negotiated format, control
     /// read-backs), for the manifest's `extra`; `None` for backends with nothing to add.
     pub camera_settings: Option<serde_json::Value>,
@@ -76,8 +80,53 @@ pub fn open(camera: &str, dome: &str, sim: &SimConfig) -> Result<Devices> {
         camera: cam,
         dome: dm,
         world,
+        sim_camera: camera == "sim",
         camera_settings,
     })
+}
+
+impl Devices {
+    /// The camera and dome to capture with, and the world whose truth their frames have.
+    pub fn rig(&mut self) -> Rig<'_> {
+        Rig {
+            camera: self.camera.as_mut(),
+            dome: self.dome.as_mut(),
+            sim_world: if self.sim_camera { self.world.as_deref() } else { None },
+        }
+    }
+}
+
+/// What a capture runs on.
+pub struct Rig<'a> {
+    pub camera: &'a mut dyn Camera,
+    pub dome: &'a mut dyn Dome,
+    /// The simulated world, when the camera is simulated.
+    pub sim_world: Option<&'a SimWorld>,
+}
+
+/// The capture stage that `rgbn capture`, `rgbn sim` and the daemon all run: a capture
+/// (or its resumption) into `dir`. With a simulated camera the manifest also records the
+/// simulator's seed and scene, and its ground truth goes beside the frames (`truth/`).
+pub fn capture(
+    rig: Rig<'_>,
+    dir: &Path,
+    opts: &CaptureOptions,
+    cancel: &AtomicBool,
+    on_frame: &mut dyn FnMut(&FrameEvent<'_>),
+) -> Result<CaptureReport> {
+    let mut opts = opts.clone();
+    if let Some(w) = rig.sim_world {
+        opts.extra.insert("sim_seed".into(), w.config.seed.into());
+        opts.extra.insert(
+            "sim_scene".into(),
+            format!("{:?}", w.config.scene).to_lowercase().into(),
+        );
+    }
+    let report = capture::run(rig.camera, rig.dome, dir, &opts, cancel, on_frame)?;
+    if let Some(w) = rig.sim_world {
+        crate::sim::truth::write(w, dir)?;
+    }
+    Ok(report)
 }
 
 /// A V4L2 camera from the part of its spec after `v4l:`, and its settings as JSON.

@@ -6,7 +6,7 @@ use std::sync::atomic::AtomicBool;
 use clap::Args;
 use serde_json::json;
 
-use rgbn::capture::{self, CaptureOptions};
+use rgbn::capture::CaptureOptions;
 use rgbn::stack::manifest::CapturePlan;
 
 use super::sim::SceneArgs;
@@ -63,19 +63,9 @@ pub fn run(args: &CaptureArgs, json: bool) -> anyhow::Result<serde_json::Value> 
             .unwrap_or_default(),
     };
     let mut bar = super::progress::FrameBar::new(!json);
-    let report = capture::run(
-        dev.camera.as_mut(),
-        dev.dome.as_mut(),
-        &args.out,
-        &opts,
-        &AtomicBool::new(false),
-        &mut |e| bar.on_frame(e),
-    )?;
-    if let Some(world) = &dev.world {
-        if args.camera == "sim" {
-            rgbn::sim::truth::write(world, &args.out)?;
-        }
-    }
+    let report = rgbn::station::capture(dev.rig(), &args.out, &opts, &AtomicBool::new(false), &mut |e| {
+        bar.on_frame(e)
+    })?;
     let warnings: Vec<_> = report.checks.iter().filter(|c| !c.warnings.is_empty()).collect();
     Ok(json!({
         "out": args.out,

@@ -13,6 +13,7 @@ use rgbn::sim::camera::{SimCamera, BASE_EXPOSURE_US};
 use rgbn::sim::dome::SimDome;
 use rgbn::sim::{truth, Degrade, LightRig, Projection, SceneKind, SimConfig, SimExtras, SimWorld};
 use rgbn::stack::manifest::CapturePlan;
+use rgbn::station::{self, Rig};
 
 #[derive(Debug, Clone, Args)]
 pub struct SimArgs {
@@ -145,20 +146,19 @@ pub fn capture_sim_with(
     let world = SimWorld::with_extras(cfg.clone(), extras.clone());
     let mut cam = SimCamera::new(world.clone());
     let mut dome = SimDome::new(world.clone());
-    let mut extra = serde_json::Map::new();
-    extra.insert("sim_seed".into(), cfg.seed.into());
-    extra.insert("sim_scene".into(), format!("{:?}", cfg.scene).to_lowercase().into());
     let opts = CaptureOptions {
         name: "sim".into(),
         plan: CapturePlan::all_lights(cfg.lights, BASE_EXPOSURE_US),
-        extra,
+        extra: serde_json::Map::new(),
+    };
+    let rig = Rig {
+        camera: &mut cam,
+        dome: &mut dome,
+        sim_world: Some(&world),
     };
     let mut bar = super::progress::FrameBar::new(progress);
-    let report = capture::run(&mut cam, &mut dome, out, &opts, &AtomicBool::new(false), &mut |e| {
-        bar.on_frame(e)
-    })?;
+    let report = station::capture(rig, out, &opts, &AtomicBool::new(false), &mut |e| bar.on_frame(e))?;
     drop(bar);
-    truth::write(&world, out)?;
     Ok((world, report))
 }
 

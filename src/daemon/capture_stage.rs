@@ -16,10 +16,11 @@ use super::devices::OwnedDevices;
 use super::record::{error_line, Source, State};
 use super::stages::{AliveGuard, FrameMsg, Msg};
 use super::state::{Daemon, Job};
-use crate::capture::{self, CaptureOptions};
+use crate::capture::CaptureOptions;
 use crate::stack::image_io::{self, LoadOptions};
 use crate::stack::manifest::CapturePlan;
 use crate::stack::session;
+use crate::station::{self, Rig};
 use crate::{Error, Result};
 
 /// Run capture jobs until the queue closes.
@@ -78,40 +79,27 @@ fn capture_one(
     if let Some(c) = &dev.camera_settings {
         extra.insert("camera_settings".into(), c.clone());
     }
-    if let Some(w) = &dev.sim_world {
-        extra.insert("sim_seed".into(), w.config.seed.into());
-        extra.insert(
-            "sim_scene".into(),
-            format!("{:?}", w.config.scene).to_lowercase().into(),
-        );
-    }
     let opts = CaptureOptions {
         name: job.name.clone(),
         plan: plan.clone(),
         extra,
     };
-    capture::run(
-        dev.camera.as_mut(),
-        dev.dome.as_mut(),
-        &dir,
-        &opts,
-        &job.cancel,
-        &mut |ev| {
-            send(FrameMsg {
-                job: job.clone(),
-                slot: ev.slot,
-                total: ev.total,
-                meta: ev.meta.clone(),
-                image: ev.image.clone(),
-                white_level,
-                check: Some(ev.check.clone()),
-                resumed: false,
-            })
-        },
-    )?;
-    if let Some(w) = &dev.sim_world {
-        // The simulator's ground truth beside the frames, as `rgbn capture` writes it.
-        crate::sim::truth::write(w, &dir)?;
-    }
+    let rig = Rig {
+        camera: dev.camera.as_mut(),
+        dome: dev.dome.as_mut(),
+        sim_world: dev.sim_world.as_deref(),
+    };
+    station::capture(rig, &dir, &opts, &job.cancel, &mut |ev| {
+        send(FrameMsg {
+            job: job.clone(),
+            slot: ev.slot,
+            total: ev.total,
+            meta: ev.meta.clone(),
+            image: ev.image.clone(),
+            white_level,
+            check: Some(ev.check.clone()),
+            resumed: false,
+        })
+    })?;
     Ok(())
 }
