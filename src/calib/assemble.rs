@@ -7,6 +7,7 @@ use serde_json::{json, Map, Value};
 
 use super::highlight::{self, Highlight};
 use super::near::{self, MirrorGeom};
+use super::station_file::DomeSpec;
 use super::view::ViewModel;
 use super::{stats, white, CalibOptions, Calibration, Resolved, SphereOrigins, SpheresReport};
 use crate::geom::{self, Vec3};
@@ -22,8 +23,6 @@ pub(super) fn lights(
     spheres: Resolved,
 ) -> Result<Calibration> {
     let k_n = stack.len();
-    let background = stats::median(stack);
-    let noise = stats::noise_sigma(&background, stack.width, stack.height);
     let dome = opts.station.as_ref().and_then(|s| s.dome.as_ref());
     if let Some(d) = dome {
         if d.lights.len() != k_n {
@@ -33,105 +32,8 @@ pub(super) fn lights(
             )));
         }
     }
-    // Highlights per mirror per frame.
-    let hls: Vec<Vec<Option<std::result::Result<Highlight, highlight::Missing>>>> = spheres
-        .mirrors
-        .iter()
-        .map(|(m, _)| {
-            (0..k_n)
-                .map(|k| {
-                    (!opts.drop.contains(&k))
-                        .then(|| highlight::locate_against(stack, k, m.circle, view, Some(&background), noise))
-                })
-                .collect()
-        })
-        .collect();
-    let mirror_dir = |k: usize| -> Option<(Vec3, usize, f64)> {
-        hls.iter().enumerate().find_map(|(s, v)| match &v[k] {
-            Some(Ok(h)) => Some((h.direction, s, h.confidence)),
-            _ => None,
-        })
-    };
-    let geoms = mirror_geoms(&spheres, opts, view);
+    let ev = evidence(stack, white_src, opts, view, &spheres, dome);
     let mut notes = Vec::new();
-    // Directions first (the white sphere's intensities need them).
-    let mut dirs: Vec<Option<Vec3>> = vec![None; k_n];
-    let mut positions: Vec<Option<near::Triangulated>> = vec![None; k_n];
-    for k in 0..k_n {
-        if opts.drop.contains(&k) {
-            continue;
-        }
-        dirs[k] = mirror_dir(k).map(|d| d.0);
-        if let Some(g) = &geoms {
-            let rays: Vec<(Vec3, Vec3)> = hls
-                .iter()
-                .zip(&g.mirrors)
-                .filter_map(|(v, m)| match &v[k] {
-                    Some(Ok(h)) => near::reflected_ray(view, *m, h.x, h.y, g.per_px),
-                    _ => None,
-                })
-                .collect();
-            if rays.len() >= 2 {
-                let radii: Vec<f64> = g.mirrors.iter().map(|m| m.circle.r).collect();
-                let least = near::min_baseline_deg(&radii);
-                positions[k] = near::closest_point(&rays).filter(|t| t.baseline_deg >= least);
-                // With a position, the direction is the one from the scene centre.
-                if let Some(t) = positions[k] {
-                    dirs[k] = geom::normalize(geom::sub(t.position, g.scene_center)).or(dirs[k]);
-                }
-            }
-        }
-        if dirs[k].is_none() && spheres.mirrors.is_empty() {
-            dirs[k] = dome.and_then(|d| d.lights[k].unit_direction());
-        }
-    }
-    // Lights whose rays crossed too shallowly: when the others stand on a common dome,
-    // put them on it along their primary mirror ray (flagged in their diagnostics).
-    let mut on_dome = vec![false; k_n];
-    if let Some(g) = &geoms {
-        if let Some(radius) = common_dome_radius(&positions, g.scene_center) {
-            for k in 0..k_n {
-                if positions[k].is_some() || opts.drop.contains(&k) {
-                    continue;
-                }
-                let Some(Ok(h)) = &hls[0][k] else { continue };
-                let Some((o, d)) = near::reflected_ray(view, g.mirrors[0], h.x, h.y, g.per_px) else {
-                    continue;
-                };
-                if let Some(p) = near::ray_sphere(o, d, g.scene_center, radius) {
-                    positions[k] = Some(near::Triangulated {
-                        position: p,
-                        miss: f64::NAN,
-                        baseline_deg: 0.0,
-                    });
-                    dirs[k] = geom::normalize(geom::sub(p, g.scene_center)).or(dirs[k]);
-                    on_dome[k] = true;
-                }
-            }
-        }
-    }
-    // A near light shines on the white sphere from its own direction and distance: fit
-    // along the direction from the white sphere, then carry the intensity to the scene
-    // centre by inverse squares, where the solvers expect it to hold.
-    let near_white: Vec<Option<(Vec3, f64)>> = match (&spheres.white, &geoms) {
-        (Some((w, _)), Some(g)) => positions
-            .iter()
-            .map(|t| {
-                let p = g.to_solver_px((*t)?.position);
-                let at_white = geom::sub(p, [w.circle.x, -w.circle.y, 0.0]);
-                let reference = crate::stack::lights::reference_point(stack.width, stack.height);
-                let at_center = geom::sub(p, reference);
-                let scale = geom::dot(at_white, at_white) / geom::dot(at_center, at_center).max(f64::MIN_POSITIVE);
-                Some((geom::normalize(at_white)?, scale))
-            })
-            .collect(),
-        _ => vec![None; k_n],
-    };
-    let white_dirs: Vec<Option<Vec3>> = (0..k_n).map(|k| near_white[k].map(|n| n.0).or(dirs[k])).collect();
-    let wfits = match &spheres.white {
-        Some((w, _)) => white::fit_all(white_src, w.circle, view, &white_dirs),
-        None => vec![None; k_n],
-    };
     if spheres.white.is_none() {
         notes.push("no white sphere: intensities are taken as equal".to_string());
     }
@@ -145,106 +47,13 @@ pub(super) fn lights(
             skipped.push((file, "dropped by the operator".to_string()));
             continue;
         }
-        let wf = wfits[k].as_ref();
-        let (direction, source, confidence) = match (mirror_dir(k), dirs[k]) {
-            (Some((_, _, conf)), Some(d)) => (d, LightSource::Mirror, conf),
-            (None, _) if !spheres.mirrors.is_empty() => {
-                let reason = hls
-                    .iter()
-                    .find_map(|v| match &v[k] {
-                        Some(Err(m)) => Some(m.reason.clone()),
-                        _ => None,
-                    })
-                    .unwrap_or_else(|| "no highlight".into());
+        match ev.light(k, &file, &spheres, &mut marks) {
+            Ok(light) => out.push(light),
+            Err(reason) => {
                 missing.push(format!("frame {file} (light {k}): {reason}"));
                 skipped.push((file, reason));
-                continue;
-            }
-            (_, Some(d)) if dome.is_some() => (d, LightSource::Dome, 1.0),
-            _ => match wf.and_then(|f| f.fit_direction) {
-                Some(d) => (d, LightSource::White, white_confidence(wf)),
-                None => {
-                    let reason = "the white sphere gives no direction (too dark or clipped)".to_string();
-                    missing.push(format!("frame {file} (light {k}): {reason}"));
-                    skipped.push((file, reason));
-                    continue;
-                }
-            },
-        };
-        let mut diag = Map::new();
-        for (s, v) in hls.iter().enumerate() {
-            match &v[k] {
-                Some(Ok(h)) => {
-                    marks.push((h.x, h.y));
-                    let key = if s == 0 {
-                        "highlight".to_string()
-                    } else {
-                        format!("highlight_{s}")
-                    };
-                    diag.insert(key, serde_json::to_value(h).unwrap_or_default());
-                }
-                Some(Err(m)) if s > 0 => {
-                    diag.insert(format!("highlight_{s}_missing"), m.reason.clone().into());
-                }
-                _ => {}
             }
         }
-        let intensity = match wf {
-            Some(f) => {
-                if let Some(fd) = f.fit_direction {
-                    let seen_from_white = white_dirs[k].unwrap_or(direction);
-                    diag.insert(
-                        "white_fit_angle_deg".into(),
-                        geom::angle_deg(fd, seen_from_white).into(),
-                    );
-                }
-                diag.insert("white_fit_residual_rel".into(), f.fit_residual_rel.into());
-                diag.insert("white_pixels".into(), f.pixels.into());
-                match near_white[k] {
-                    Some((_, scale)) => {
-                        diag.insert("white_distance_scale".into(), scale.into());
-                        f.rgb.map(|v| v * scale)
-                    }
-                    None => f.rgb,
-                }
-            }
-            None if spheres.white.is_some() => {
-                let reason = "the white sphere is too dark or clipped under this light".to_string();
-                missing.push(format!("frame {file} (light {k}): {reason}"));
-                skipped.push((file, reason));
-                continue;
-            }
-            None => [1.0; 3],
-        };
-        if let Some(dl) = dome.and_then(|d| d.lights[k].unit_direction()) {
-            diag.insert("dome_angle_deg".into(), geom::angle_deg(dl, direction).into());
-        }
-        if let Some(t) = positions[k] {
-            let how = if on_dome[k] {
-                json!({"from": "the dome radius of the triangulated lights, along the first mirror's ray"})
-            } else {
-                json!({"from": "two mirror rays", "miss": t.miss, "baseline_deg": t.baseline_deg})
-            };
-            let mut how = how;
-            if let Some(g) = &geoms {
-                how["physical"] = json!(t.position);
-                how["frame"] = json!(g.describe);
-            }
-            diag.insert("position".into(), how);
-        }
-        out.push(Light {
-            id: k,
-            file,
-            direction,
-            intensity,
-            // The solvers' frame; the physical position is in the diagnostics.
-            position: positions[k]
-                .zip(geoms.as_ref())
-                .map(|(t, g)| g.to_solver_px(t.position)),
-            confidence,
-            source,
-            diagnostics: Some(Value::Object(diag)),
-        });
     }
     if !missing.is_empty() && !opts.allow_missing {
         return Err(Error::Calibration(format!(
@@ -269,9 +78,10 @@ pub(super) fn lights(
             l.intensity = l.intensity.map(|v| (v / max).max(1e-6));
         }
     }
-    let positions_frame = geoms
+    let positions_frame = ev
+        .geoms
         .as_ref()
-        .filter(|_| positions.iter().any(Option::is_some))
+        .filter(|_| ev.positions.iter().any(Option::is_some))
         .map(|g| g.describe.clone());
     for n in &notes {
         tracing::warn!("{n}");
@@ -294,6 +104,282 @@ pub(super) fn lights(
         marks,
         white_elsewhere: opts.white_stack.is_some(),
     })
+}
+
+/// A highlight looked for in one frame on one mirror (`None`: the frame is dropped).
+type Located = Option<std::result::Result<Highlight, highlight::Missing>>;
+
+/// Everything measured about every light, before any light is assembled.
+struct Evidence<'a> {
+    /// Highlights per mirror per frame.
+    hls: Vec<Vec<Located>>,
+    /// Directions from the scene centre (mirror, triangulation or dome).
+    dirs: Vec<Option<Vec3>>,
+    positions: Vec<Option<near::Triangulated>>,
+    /// Positions put on the common dome radius rather than triangulated.
+    on_dome: Vec<bool>,
+    /// A near light's direction from the white sphere and its inverse-square scale
+    /// from there to the scene centre.
+    near_white: Vec<Option<(Vec3, f64)>>,
+    /// The direction each light shines on the white sphere from.
+    white_dirs: Vec<Option<Vec3>>,
+    wfits: Vec<Option<white::WhiteFit>>,
+    geoms: Option<Geoms>,
+    dome: Option<&'a DomeSpec>,
+}
+
+fn evidence<'a>(
+    stack: &Stack,
+    white_src: &Stack,
+    opts: &CalibOptions,
+    view: &ViewModel,
+    spheres: &Resolved,
+    dome: Option<&'a DomeSpec>,
+) -> Evidence<'a> {
+    let k_n = stack.len();
+    let background = stats::median(stack);
+    let noise = stats::noise_sigma(&background, stack.width, stack.height);
+    let hls: Vec<Vec<Located>> = spheres
+        .mirrors
+        .iter()
+        .map(|(m, _)| {
+            (0..k_n)
+                .map(|k| {
+                    (!opts.drop.contains(&k))
+                        .then(|| highlight::locate_against(stack, k, m.circle, view, Some(&background), noise))
+                })
+                .collect()
+        })
+        .collect();
+    let geoms = mirror_geoms(spheres, opts, view);
+    // Directions first (the white sphere's intensities need them).
+    let mut dirs: Vec<Option<Vec3>> = vec![None; k_n];
+    let mut positions: Vec<Option<near::Triangulated>> = vec![None; k_n];
+    for k in 0..k_n {
+        if opts.drop.contains(&k) {
+            continue;
+        }
+        dirs[k] = first_highlight(&hls, k).map(|d| d.0);
+        if let Some(g) = &geoms {
+            if let Some(t) = triangulate(&hls, k, g, view) {
+                positions[k] = Some(t);
+                // With a position, the direction is the one from the scene centre.
+                dirs[k] = geom::normalize(geom::sub(t.position, g.scene_center)).or(dirs[k]);
+            }
+        }
+        if dirs[k].is_none() && spheres.mirrors.is_empty() {
+            dirs[k] = dome.and_then(|d| d.lights[k].unit_direction());
+        }
+    }
+    let on_dome = match &geoms {
+        Some(g) => place_on_common_dome(&hls, g, view, opts, &mut positions, &mut dirs),
+        None => vec![false; k_n],
+    };
+    let near_white = near_white_scales(stack, spheres, geoms.as_ref(), &positions);
+    let white_dirs: Vec<Option<Vec3>> = (0..k_n).map(|k| near_white[k].map(|n| n.0).or(dirs[k])).collect();
+    let wfits = match &spheres.white {
+        Some((w, _)) => white::fit_all(white_src, w.circle, view, &white_dirs),
+        None => vec![None; k_n],
+    };
+    Evidence {
+        hls,
+        dirs,
+        positions,
+        on_dome,
+        near_white,
+        white_dirs,
+        wfits,
+        geoms,
+        dome,
+    }
+}
+
+/// The first mirror's highlight direction for light `k` (direction, mirror, confidence).
+fn first_highlight(hls: &[Vec<Located>], k: usize) -> Option<(Vec3, usize, f64)> {
+    hls.iter().enumerate().find_map(|(s, v)| match &v[k] {
+        Some(Ok(h)) => Some((h.direction, s, h.confidence)),
+        _ => None,
+    })
+}
+
+/// Light `k`'s position where at least two mirrors' reflected rays cross steeply enough.
+fn triangulate(hls: &[Vec<Located>], k: usize, g: &Geoms, view: &ViewModel) -> Option<near::Triangulated> {
+    let rays: Vec<(Vec3, Vec3)> = hls
+        .iter()
+        .zip(&g.mirrors)
+        .filter_map(|(v, m)| match &v[k] {
+            Some(Ok(h)) => near::reflected_ray(view, *m, h.x, h.y, g.per_px),
+            _ => None,
+        })
+        .collect();
+    if rays.len() < 2 {
+        return None;
+    }
+    let radii: Vec<f64> = g.mirrors.iter().map(|m| m.circle.r).collect();
+    let least = near::min_baseline_deg(&radii);
+    near::closest_point(&rays).filter(|t| t.baseline_deg >= least)
+}
+
+/// Lights whose rays crossed too shallowly: when the others stand on a common dome, put
+/// them on it along their primary mirror ray. Returns which lights were so placed.
+fn place_on_common_dome(
+    hls: &[Vec<Located>],
+    g: &Geoms,
+    view: &ViewModel,
+    opts: &CalibOptions,
+    positions: &mut [Option<near::Triangulated>],
+    dirs: &mut [Option<Vec3>],
+) -> Vec<bool> {
+    let mut on_dome = vec![false; positions.len()];
+    let Some(radius) = common_dome_radius(positions, g.scene_center) else {
+        return on_dome;
+    };
+    for k in 0..positions.len() {
+        if positions[k].is_some() || opts.drop.contains(&k) {
+            continue;
+        }
+        let Some(Ok(h)) = &hls[0][k] else { continue };
+        let Some((o, d)) = near::reflected_ray(view, g.mirrors[0], h.x, h.y, g.per_px) else {
+            continue;
+        };
+        if let Some(p) = near::ray_sphere(o, d, g.scene_center, radius) {
+            positions[k] = Some(near::Triangulated {
+                position: p,
+                miss: f64::NAN,
+                baseline_deg: 0.0,
+            });
+            dirs[k] = geom::normalize(geom::sub(p, g.scene_center)).or(dirs[k]);
+            on_dome[k] = true;
+        }
+    }
+    on_dome
+}
+
+/// A near light shines on the white sphere from its own direction and distance: fit
+/// along the direction from the white sphere, then carry the intensity to the scene
+/// centre by inverse squares, where the solvers expect it to hold.
+fn near_white_scales(
+    stack: &Stack,
+    spheres: &Resolved,
+    geoms: Option<&Geoms>,
+    positions: &[Option<near::Triangulated>],
+) -> Vec<Option<(Vec3, f64)>> {
+    match (&spheres.white, geoms) {
+        (Some((w, _)), Some(g)) => positions
+            .iter()
+            .map(|t| {
+                let p = g.to_solver_px((*t)?.position);
+                let at_white = geom::sub(p, [w.circle.x, -w.circle.y, 0.0]);
+                let reference = crate::stack::lights::reference_point(stack.width, stack.height);
+                let at_center = geom::sub(p, reference);
+                let scale = geom::dot(at_white, at_white) / geom::dot(at_center, at_center).max(f64::MIN_POSITIVE);
+                Some((geom::normalize(at_white)?, scale))
+            })
+            .collect(),
+        _ => vec![None; positions.len()],
+    }
+}
+
+impl Evidence<'_> {
+    /// Light `k` (frame `file`) from its evidence, or why it has none; its highlights go
+    /// into `marks` for the overlay.
+    fn light(
+        &self,
+        k: usize,
+        file: &str,
+        spheres: &Resolved,
+        marks: &mut Vec<(f64, f64)>,
+    ) -> std::result::Result<Light, String> {
+        let wf = self.wfits[k].as_ref();
+        let (direction, source, confidence) = match (first_highlight(&self.hls, k), self.dirs[k]) {
+            (Some((_, _, conf)), Some(d)) => (d, LightSource::Mirror, conf),
+            (None, _) if !spheres.mirrors.is_empty() => {
+                return Err(self
+                    .hls
+                    .iter()
+                    .find_map(|v| match &v[k] {
+                        Some(Err(m)) => Some(m.reason.clone()),
+                        _ => None,
+                    })
+                    .unwrap_or_else(|| "no highlight".into()));
+            }
+            (_, Some(d)) if self.dome.is_some() => (d, LightSource::Dome, 1.0),
+            _ => match wf.and_then(|f| f.fit_direction) {
+                Some(d) => (d, LightSource::White, white_confidence(wf)),
+                None => return Err("the white sphere gives no direction (too dark or clipped)".to_string()),
+            },
+        };
+        let mut diag = Map::new();
+        for (s, v) in self.hls.iter().enumerate() {
+            match &v[k] {
+                Some(Ok(h)) => {
+                    marks.push((h.x, h.y));
+                    let key = if s == 0 {
+                        "highlight".to_string()
+                    } else {
+                        format!("highlight_{s}")
+                    };
+                    diag.insert(key, serde_json::to_value(h).unwrap_or_default());
+                }
+                Some(Err(m)) if s > 0 => {
+                    diag.insert(format!("highlight_{s}_missing"), m.reason.clone().into());
+                }
+                _ => {}
+            }
+        }
+        let intensity = match wf {
+            Some(f) => {
+                if let Some(fd) = f.fit_direction {
+                    let seen_from_white = self.white_dirs[k].unwrap_or(direction);
+                    diag.insert(
+                        "white_fit_angle_deg".into(),
+                        geom::angle_deg(fd, seen_from_white).into(),
+                    );
+                }
+                diag.insert("white_fit_residual_rel".into(), f.fit_residual_rel.into());
+                diag.insert("white_pixels".into(), f.pixels.into());
+                match self.near_white[k] {
+                    Some((_, scale)) => {
+                        diag.insert("white_distance_scale".into(), scale.into());
+                        f.rgb.map(|v| v * scale)
+                    }
+                    None => f.rgb,
+                }
+            }
+            None if spheres.white.is_some() => {
+                return Err("the white sphere is too dark or clipped under this light".to_string());
+            }
+            None => [1.0; 3],
+        };
+        if let Some(dl) = self.dome.and_then(|d| d.lights[k].unit_direction()) {
+            diag.insert("dome_angle_deg".into(), geom::angle_deg(dl, direction).into());
+        }
+        if let Some(t) = self.positions[k] {
+            let mut how = if self.on_dome[k] {
+                json!({"from": "the dome radius of the triangulated lights, along the first mirror's ray"})
+            } else {
+                json!({"from": "two mirror rays", "miss": t.miss, "baseline_deg": t.baseline_deg})
+            };
+            if let Some(g) = &self.geoms {
+                how["physical"] = json!(t.position);
+                how["frame"] = json!(g.describe);
+            }
+            diag.insert("position".into(), how);
+        }
+        Ok(Light {
+            id: k,
+            file: file.to_string(),
+            direction,
+            intensity,
+            // The solvers' frame; the physical position is in the diagnostics.
+            position: self.positions[k]
+                .zip(self.geoms.as_ref())
+                .map(|(t, g)| g.to_solver_px(t.position)),
+            confidence,
+            source,
+            diagnostics: Some(Value::Object(diag)),
+        })
+    }
 }
 
 /// The common distance of the triangulated lights from the scene centre, when at least

@@ -1,8 +1,8 @@
 //! Photometric stereo: a stack and its lights to an RGBN image.
 //!
-//! The stack stays at native depth. Rows are solved in parallel ([`solve`]), each in tiles
+//! The stack stays at native depth. Rows are solved in parallel (`solve`), each in tiles
 //! of a few dozen pixels gathered into small f32 buffers with the lights innermost
-//! ([`tile`]), and written into the image row by row ([`row_out`]). Two engines share
+//! (`tile`), and written into the image row by row (`row_out`). Two engines share
 //! that frame:
 //!
 //! * [`pixel`]: the per-pixel reference solvers (`ls` and `robust`, with [`pixel::few_lit`]

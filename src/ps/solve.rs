@@ -1,7 +1,7 @@
 //! One solve pass over the image: rows in parallel (rayon), each row in tiles of
-//! [`TILE_PX`] pixels gathered from the native-depth frames and solved lane-wise
-//! ([`block`]), each pixel stored straight into the output image's row
-//! ([`crate::ps::row_out`]; no per-pixel allocation).
+//! `TILE_PX` pixels gathered from the native-depth frames and solved lane-wise
+//! (`block`), each pixel stored straight into the output image's row
+//! (`row_out`; no per-pixel allocation).
 
 use rayon::prelude::*;
 
@@ -59,7 +59,7 @@ impl Pass<'_> {
 }
 
 /// Solve every pixel of the pass into `out` (which must be `Rgbn::empty` of the size)
-/// with the lane-wise solvers of [`block`] (AVX2 + FMA when the CPU has them).
+/// with the lane-wise solvers of `block` (AVX2 + FMA when the CPU has them).
 pub fn run(pass: &Pass<'_>, out: &mut Rgbn) -> PassCounts {
     run_lanes(pass, out, false)
 }

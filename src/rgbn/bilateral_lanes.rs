@@ -374,8 +374,8 @@ impl Windowed {
         })
     }
 
-    /// Pixels with weight within [`BAND_SIGMAS`] σ_s of a neighbour step of at least
-    /// [`STEP_SIGMAS`] in the blurred guide.
+    /// Pixels with weight within `BAND_SIGMAS` σ_s of a neighbour step of at least
+    /// `STEP_SIGMAS` in the blurred guide.
     pub fn near_steps(&self) -> Vec<bool> {
         let (w, h, r) = (self.w, self.h, self.padded.radius);
         let p = &self.padded;

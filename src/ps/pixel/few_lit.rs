@@ -217,7 +217,7 @@ fn grey(a: [f32; 3]) -> f32 {
 
 /// Refuse (unmask) the pixels this module solved (`solved`, image indices) whose albedo
 /// is more than [`ALBEDO_RATIO`] times the median albedo of the other solved pixels
-/// within [`NEIGHBOURS_PX`]: a cast shadow, not an attached one. A pixel with no such
+/// within `NEIGHBOURS_PX`: a cast shadow, not an attached one. A pixel with no such
 /// neighbour is kept. Returns how many were refused.
 pub fn refuse_implausible(out: &mut Rgbn, solved: &[usize]) -> usize {
     if solved.is_empty() {

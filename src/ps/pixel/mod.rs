@@ -299,7 +299,7 @@ pub fn solve_robust_from(px: &PixelIn<'_>, init: Vec3, keep_dark: bool, s: &mut 
     irls(px, s, init, false)
 }
 
-/// The robust cost Σ ρ(r/(c·σ)) over the unshadowed samples of the last [`prepare`]d
+/// The robust cost Σ ρ(r/(c·σ)) over the unshadowed samples of the last `prepare`d
 /// pixel for the scaled normal `b` (Tukey's ρ, 0 for a perfect fit, 1 per rejected
 /// sample), with a scale `sigma` shared by the candidates being compared.
 pub fn robust_cost(
