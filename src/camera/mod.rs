@@ -7,6 +7,7 @@ pub mod list;
 #[cfg(feature = "nokhwa")]
 pub mod nokhwa;
 pub mod replay;
+pub mod spec;
 #[cfg(all(target_os = "linux", feature = "v4l"))]
 pub mod v4l;
 

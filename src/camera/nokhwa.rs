@@ -34,6 +34,7 @@ use crossbeam_channel::{bounded, select, Receiver, RecvTimeoutError, Sender};
 
 use super::convert::{self, Decoding, PixelFormat, RawFrame, LINEAR_WHITE_LEVEL};
 use super::list::{CameraEntry, ControlEntry, FormatEntry, SizeEntry};
+use super::spec;
 use super::{Camera, CameraInfo, Grab};
 use crate::clock;
 use crate::error::DeviceErrorKind;
@@ -79,42 +80,25 @@ impl Default for NokhwaConfig {
 /// Parse the part of a camera spec after `nokhwa:`: a camera index, optionally
 /// followed by `?format=YUYV,MJPG&size=1280x720&fps=30&exposure_us=10000&allow_auto=1&timeout_ms=3000`.
 pub fn parse_spec(spec: &str) -> Result<(u32, NokhwaConfig)> {
-    let (index, query) = spec.split_once('?').unwrap_or((spec, ""));
+    let (index, options) = spec::split(spec)?;
     let index = index
         .parse()
         .map_err(|_| Error::Invalid(format!("camera spec nokhwa:{spec} needs a camera index, e.g. nokhwa:0")))?;
     let mut config = NokhwaConfig::default();
-    for pair in query.split('&').filter(|p| !p.is_empty()) {
-        let (key, value) = pair
-            .split_once('=')
-            .ok_or_else(|| Error::Invalid(format!("camera option {pair:?} is not key=value")))?;
-        let bad = |what: &str| Error::Invalid(format!("camera option {key}={value:?}: expected {what}"));
-        let int = |what: &str| value.parse::<u32>().map_err(|_| bad(what));
-        match key {
+    for o in options {
+        match o.key {
             "format" => {
-                config.formats = value.split(',').map(str::parse).collect::<Result<Vec<PixelFormat>>>()?;
+                config.formats = o.formats()?;
                 if let Some(f) = config.formats.iter().find(|f| frame_format(**f).is_none()) {
                     return Err(Error::Invalid(format!("nokhwa cannot deliver {f}")));
                 }
             }
-            "size" => {
-                let (w, h) = value.split_once('x').ok_or_else(|| bad("WIDTHxHEIGHT"))?;
-                config.size = Some((
-                    w.parse().map_err(|_| bad("WIDTHxHEIGHT"))?,
-                    h.parse().map_err(|_| bad("WIDTHxHEIGHT"))?,
-                ));
-            }
-            "fps" => config.fps = Some(int("frames per second")?),
-            "exposure_us" => config.exposure_us = Some(int("microseconds")?),
-            "allow_auto" => config.allow_auto = matches!(value, "1" | "true" | "yes"),
-            "timeout_ms" => {
-                config.grab_timeout = Duration::from_millis(u64::from(int("milliseconds")?));
-            }
-            other => {
-                return Err(Error::Invalid(format!(
-                "unknown camera option {other:?}: expected format, size, fps, exposure_us, allow_auto or timeout_ms"
-            )))
-            }
+            "size" => config.size = Some(o.size()?),
+            "fps" => config.fps = Some(o.u32("frames per second")?),
+            "exposure_us" => config.exposure_us = Some(o.u32("microseconds")?),
+            "allow_auto" => config.allow_auto = o.flag(),
+            "timeout_ms" => config.grab_timeout = Duration::from_millis(u64::from(o.u32("milliseconds")?)),
+            _ => return Err(o.unknown("format, size, fps, exposure_us, allow_auto or timeout_ms")),
         }
     }
     Ok((index, config))

@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use super::controls::ManualRequest;
 use crate::camera::convert::PixelFormat;
+use crate::camera::spec;
 use crate::{Error, Result};
 
 /// How to open a camera.
@@ -55,42 +56,25 @@ impl Default for V4lConfig {
 /// # }
 /// ```
 pub fn parse_spec(spec: &str) -> Result<(PathBuf, V4lConfig)> {
-    let (path, query) = spec.split_once('?').unwrap_or((spec, ""));
+    let (path, options) = spec::split(spec)?;
     if path.is_empty() {
         return Err(Error::Invalid(format!(
             "camera spec {spec:?} names no device (e.g. v4l:/dev/video0)"
         )));
     }
     let mut config = V4lConfig::default();
-    for pair in query.split('&').filter(|p| !p.is_empty()) {
-        let (key, value) = pair
-            .split_once('=')
-            .ok_or_else(|| Error::Invalid(format!("camera option {pair:?} is not key=value")))?;
-        let bad = |what: &str| Error::Invalid(format!("camera option {key}={value:?}: expected {what}"));
-        let int = |what: &str| value.parse::<u32>().map_err(|_| bad(what));
-        match key {
-            "format" => {
-                config.formats = value.split(',').map(str::parse).collect::<Result<Vec<PixelFormat>>>()?;
-            }
-            "size" => {
-                let (w, h) = value.split_once('x').ok_or_else(|| bad("WIDTHxHEIGHT"))?;
-                config.size = Some((
-                    w.parse().map_err(|_| bad("WIDTHxHEIGHT"))?,
-                    h.parse().map_err(|_| bad("WIDTHxHEIGHT"))?,
-                ));
-            }
-            "fps" => config.fps = Some(int("frames per second")?),
-            "buffers" => config.buffers = int("a buffer count")?.clamp(2, 32),
-            "exposure_us" => config.manual.exposure_us = Some(int("microseconds")?),
-            "gain" => config.manual.gain = Some(value.parse().map_err(|_| bad("an integer"))?),
-            "wb_k" => config.manual.white_balance_k = Some(value.parse().map_err(|_| bad("kelvin"))?),
-            "focus" => config.manual.focus = Some(value.parse().map_err(|_| bad("an integer"))?),
-            "timeout_ms" => config.grab_timeout = Duration::from_millis(u64::from(int("milliseconds")?)),
-            other => {
-                return Err(Error::Invalid(format!(
-                    "unknown camera option {other:?}: expected format, size, fps, buffers, exposure_us, gain, wb_k, focus or timeout_ms"
-                )))
-            }
+    for o in options {
+        match o.key {
+            "format" => config.formats = o.formats()?,
+            "size" => config.size = Some(o.size()?),
+            "fps" => config.fps = Some(o.u32("frames per second")?),
+            "buffers" => config.buffers = o.u32("a buffer count")?.clamp(2, 32),
+            "exposure_us" => config.manual.exposure_us = Some(o.u32("microseconds")?),
+            "gain" => config.manual.gain = Some(o.i64("an integer")?),
+            "wb_k" => config.manual.white_balance_k = Some(o.i64("kelvin")?),
+            "focus" => config.manual.focus = Some(o.i64("an integer")?),
+            "timeout_ms" => config.grab_timeout = Duration::from_millis(u64::from(o.u32("milliseconds")?)),
+            _ => return Err(o.unknown("format, size, fps, buffers, exposure_us, gain, wb_k, focus or timeout_ms")),
         }
     }
     Ok((PathBuf::from(path), config))
