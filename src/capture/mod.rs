@@ -75,6 +75,48 @@ fn grab_with_retries(
     }
 }
 
+/// Light the frame `planned` names (or none, for the dark frame), let it settle and grab,
+/// re-taking the frame when the dome reset during the exposure. Every retry is counted
+/// in `retries`.
+fn take_frame(
+    camera: &mut dyn Camera,
+    dome: &mut dyn Dome,
+    planned: &FrameMeta,
+    plan: &CapturePlan,
+    retries: &mut u32,
+) -> Result<crate::camera::Grab> {
+    let mut retakes = 0;
+    loop {
+        match planned.light_id {
+            None => dome.all_off()?,
+            Some(ch) => dome.light_on(ch, plan.level)?,
+        }
+        let settle = dome.settle_us();
+        if settle > 0 {
+            std::thread::sleep(Duration::from_micros(u64::from(settle)));
+        }
+        let not_before = clock::now_us();
+        let grab = grab_with_retries(camera, not_before, plan.retries, retries)?;
+        // A controller reset during the exposure means the light may have gone out
+        // mid-frame: switch it on again and re-take the frame.
+        if dome.confirm()? {
+            return Ok(grab);
+        }
+        retakes += 1;
+        *retries += 1;
+        tracing::warn!(
+            "{}: the dome reset during the exposure; re-taking the frame",
+            planned.file
+        );
+        if retakes > plan.retries {
+            return Err(Error::device(
+                crate::error::DeviceErrorKind::Protocol,
+                format!("{}: the dome kept resetting during the exposure", planned.file),
+            ));
+        }
+    }
+}
+
 fn slot_meta(plan: &CapturePlan, slot: usize, exposure_us: u32, timestamp_us: u64) -> FrameMeta {
     let light_slot = if plan.dark_frame {
         slot.checked_sub(1)
@@ -163,36 +205,7 @@ pub fn run(
                 return Err(Error::Cancelled);
             }
             let planned = slot_meta(&opts.plan, slot, exposure_us, 0);
-            let mut retakes = 0;
-            let grab = loop {
-                match planned.light_id {
-                    None => dome.all_off()?,
-                    Some(ch) => dome.light_on(ch, opts.plan.level)?,
-                }
-                let settle = dome.settle_us();
-                if settle > 0 {
-                    std::thread::sleep(Duration::from_micros(u64::from(settle)));
-                }
-                let not_before = clock::now_us();
-                let grab = grab_with_retries(camera, not_before, opts.plan.retries, &mut retries)?;
-                // A controller reset during the exposure means the light may have gone
-                // out mid-frame: switch it on again and re-take the frame.
-                if dome.confirm()? {
-                    break grab;
-                }
-                retakes += 1;
-                retries += 1;
-                tracing::warn!(
-                    "{}: the dome reset during the exposure; re-taking the frame",
-                    planned.file
-                );
-                if retakes > opts.plan.retries {
-                    return Err(Error::device(
-                        crate::error::DeviceErrorKind::Protocol,
-                        format!("{}: the dome kept resetting during the exposure", planned.file),
-                    ));
-                }
-            };
+            let grab = take_frame(camera, dome, &planned, &opts.plan, &mut retries)?;
             if grab.image.width != cam.width || grab.image.height != cam.height {
                 return Err(Error::device(
                     crate::error::DeviceErrorKind::Protocol,
