@@ -33,138 +33,24 @@ use ::nokhwa::NokhwaError;
 use crossbeam_channel::{bounded, select, Receiver, RecvTimeoutError, Sender};
 
 use super::convert::{self, Decoding, PixelFormat, RawFrame, LINEAR_WHITE_LEVEL};
-use super::list::{CameraEntry, ControlEntry, FormatEntry, SizeEntry};
-use super::spec;
 use super::{Camera, CameraInfo, Grab};
 use crate::clock;
 use crate::error::DeviceErrorKind;
 use crate::stack::Image16;
 use crate::{Error, Result};
 
+pub mod config;
+pub mod exposure;
+pub mod list;
+
+pub use config::{frame_format, parse_spec, pixel_format, NokhwaConfig};
+pub use exposure::ExposureUnits;
+pub use list::list;
+
 /// Frames dropped after an exposure change: nokhwa does not say how many buffers
 /// the platform queues, so this covers the four V4L2 buffers nokhwa allocates, the
 /// one in the hand-over channel and the one being exposed.
 const FLUSH_AFTER_CONTROL_CHANGE: u32 = 6;
-
-/// How to open a nokhwa camera.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct NokhwaConfig {
-    /// Formats the camera may deliver (nokhwa picks among them by resolution).
-    pub formats: Vec<PixelFormat>,
-    pub size: Option<(u32, u32)>,
-    pub fps: Option<u32>,
-    pub exposure_us: Option<u32>,
-    /// Accept a camera whose exposure, gain, white balance or focus stays automatic.
-    pub allow_auto: bool,
-    pub grab_timeout: Duration,
-}
-
-impl Default for NokhwaConfig {
-    fn default() -> Self {
-        Self {
-            formats: vec![
-                PixelFormat::Yuyv,
-                PixelFormat::Grey,
-                PixelFormat::Rgb3,
-                PixelFormat::Mjpg,
-            ],
-            size: None,
-            fps: None,
-            exposure_us: None,
-            allow_auto: false,
-            grab_timeout: Duration::from_secs(5),
-        }
-    }
-}
-
-/// Parse the part of a camera spec after `nokhwa:`: a camera index, optionally
-/// followed by `?format=YUYV,MJPG&size=1280x720&fps=30&exposure_us=10000&allow_auto=1&timeout_ms=3000`.
-pub fn parse_spec(spec: &str) -> Result<(u32, NokhwaConfig)> {
-    let (index, options) = spec::split(spec)?;
-    let index = index
-        .parse()
-        .map_err(|_| Error::Invalid(format!("camera spec nokhwa:{spec} needs a camera index, e.g. nokhwa:0")))?;
-    let mut config = NokhwaConfig::default();
-    for o in options {
-        match o.key {
-            "format" => {
-                config.formats = o.formats()?;
-                if let Some(f) = config.formats.iter().find(|f| frame_format(**f).is_none()) {
-                    return Err(Error::Invalid(format!("nokhwa cannot deliver {f}")));
-                }
-            }
-            "size" => config.size = Some(o.size()?),
-            "fps" => config.fps = Some(o.u32("frames per second")?),
-            "exposure_us" => config.exposure_us = Some(o.u32("microseconds")?),
-            "allow_auto" => config.allow_auto = o.flag(),
-            "timeout_ms" => config.grab_timeout = Duration::from_millis(u64::from(o.u32("milliseconds")?)),
-            _ => return Err(o.unknown("format, size, fps, exposure_us, allow_auto or timeout_ms")),
-        }
-    }
-    Ok((index, config))
-}
-
-/// nokhwa's name for a pixel format the station decodes.
-pub fn frame_format(format: PixelFormat) -> Option<FrameFormat> {
-    match format {
-        PixelFormat::Yuyv => Some(FrameFormat::YUYV),
-        PixelFormat::Mjpg => Some(FrameFormat::MJPEG),
-        PixelFormat::Grey => Some(FrameFormat::GRAY),
-        PixelFormat::Rgb3 => Some(FrameFormat::RAWRGB),
-        PixelFormat::Y16 => None,
-    }
-}
-
-/// The pixel format of a nokhwa frame format, if the station decodes it.
-pub fn pixel_format(format: FrameFormat) -> Option<PixelFormat> {
-    match format {
-        FrameFormat::YUYV => Some(PixelFormat::Yuyv),
-        FrameFormat::MJPEG => Some(PixelFormat::Mjpg),
-        FrameFormat::GRAY => Some(PixelFormat::Grey),
-        FrameFormat::RAWRGB => Some(PixelFormat::Rgb3),
-        FrameFormat::NV12 | FrameFormat::RAWBGR => None,
-    }
-}
-
-/// What the platform's exposure control counts in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ExposureUnits {
-    /// V4L2 `EXPOSURE_ABSOLUTE`.
-    HundredMicros,
-    /// Media Foundation / DirectShow `CameraControl_Exposure`: 2^value seconds.
-    Log2Seconds,
-    /// AVFoundation through nokhwa: not documented, so not written.
-    Unknown,
-}
-
-impl ExposureUnits {
-    pub const NATIVE: ExposureUnits = if cfg!(target_os = "linux") {
-        ExposureUnits::HundredMicros
-    } else if cfg!(target_os = "windows") {
-        ExposureUnits::Log2Seconds
-    } else {
-        ExposureUnits::Unknown
-    };
-
-    pub fn code(self, exposure_us: u32) -> Option<i64> {
-        match self {
-            ExposureUnits::HundredMicros => Some(i64::from(exposure_us.div_ceil(100).max(1))),
-            ExposureUnits::Log2Seconds => Some((f64::from(exposure_us.max(1)) / 1e6).log2().round() as i64),
-            ExposureUnits::Unknown => None,
-        }
-    }
-
-    pub fn micros(self, code: i64) -> Option<u32> {
-        match self {
-            ExposureUnits::HundredMicros => u32::try_from(code).ok()?.checked_mul(100),
-            ExposureUnits::Log2Seconds => {
-                let us = 2f64.powi(i32::try_from(code).ok()?) * 1e6;
-                (us >= 1.0 && us <= f64::from(u32::MAX)).then(|| us.round() as u32)
-            }
-            ExposureUnits::Unknown => None,
-        }
-    }
-}
 
 /// The controls as nokhwa reports them after opening, for the manifest.
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
@@ -599,153 +485,11 @@ impl Camera for NokhwaCamera {
     }
 }
 
-/// Every camera nokhwa can see, with the formats and controls it reports. Listing
-/// opens each camera (nokhwa enumerates formats only on an open device).
-pub fn list() -> std::result::Result<Vec<CameraEntry>, String> {
-    let cameras = ::nokhwa::query(::nokhwa::utils::ApiBackend::Auto)
-        .map_err(|e| format!("nokhwa cannot enumerate cameras: {e}"))?;
-    Ok(cameras.iter().map(describe).collect())
-}
-
-fn describe(info: &::nokhwa::utils::CameraInfo) -> CameraEntry {
-    let mut entry = CameraEntry {
-        backend: "nokhwa".into(),
-        spec: format!("nokhwa:{}", info.index()),
-        name: info.human_name(),
-        driver: Some(info.description().to_string()).filter(|d| !d.is_empty()),
-        bus: Some(info.misc()).filter(|m| !m.is_empty()),
-        ..CameraEntry::default()
-    };
-    let all = [
-        FrameFormat::YUYV,
-        FrameFormat::MJPEG,
-        FrameFormat::GRAY,
-        FrameFormat::RAWRGB,
-        FrameFormat::NV12,
-        FrameFormat::RAWBGR,
-    ];
-    let mut camera = match ::nokhwa::Camera::new(
-        info.index().clone(),
-        RequestedFormat::with_formats(RequestedFormatType::None, &all),
-    ) {
-        Ok(c) => c,
-        Err(e) => {
-            entry.problems.push(device_error("open the camera", &e).to_string());
-            return entry;
-        }
-    };
-    match camera.compatible_camera_formats() {
-        Ok(mut formats) => {
-            formats.sort();
-            for f in formats {
-                let fourcc = f.format().to_string();
-                let at = match entry.formats.iter().position(|e| e.fourcc == fourcc) {
-                    Some(at) => at,
-                    None => {
-                        entry.formats.push(FormatEntry {
-                            fourcc: fourcc.clone(),
-                            description: String::new(),
-                            supported: pixel_format(f.format()).is_some(),
-                            sizes: Vec::new(),
-                        });
-                        entry.formats.len() - 1
-                    }
-                };
-                let sizes = &mut entry.formats[at].sizes;
-                let rate = f64::from(f.frame_rate());
-                let same = sizes.iter_mut().find(|s| matches!(s, SizeEntry::Discrete { width, height, .. } if (*width, *height) == (f.width(), f.height())));
-                match same {
-                    Some(SizeEntry::Discrete { fps, .. }) => fps.push(rate),
-                    _ => sizes.push(SizeEntry::Discrete {
-                        width: f.width(),
-                        height: f.height(),
-                        fps: vec![rate],
-                    }),
-                }
-            }
-            for format in &mut entry.formats {
-                for size in &mut format.sizes {
-                    if let SizeEntry::Discrete { fps, .. } = size {
-                        fps.sort_by(|a, b| b.total_cmp(a));
-                        fps.dedup();
-                    }
-                }
-            }
-        }
-        Err(e) => entry.problems.push(device_error("list formats", &e).to_string()),
-    }
-    match camera.camera_controls() {
-        Ok(controls) => {
-            entry.controls = controls
-                .iter()
-                .map(|c| ControlEntry {
-                    name: c.name().to_string(),
-                    kind: format!("{:?}", c.control()).to_ascii_lowercase(),
-                    value: integer(&c.value()),
-                    flags: c.flag().iter().map(|f| f.to_string().to_ascii_lowercase()).collect(),
-                    ..ControlEntry::default()
-                })
-                .collect();
-        }
-        Err(e) => entry.problems.push(device_error("list controls", &e).to_string()),
-    }
-    entry.usable = entry.formats.iter().any(|f| f.supported);
-    entry
-}
-
 #[cfg(test)]
 mod tests {
     use std::sync::Mutex;
 
     use super::*;
-
-    #[test]
-    fn specs_parse_and_reject_what_nokhwa_cannot_do() {
-        let (i, c) = parse_spec("2?format=mjpg&size=640x480&fps=15&exposure_us=5000&allow_auto=1").unwrap();
-        assert_eq!(i, 2);
-        assert_eq!(c.formats, vec![PixelFormat::Mjpg]);
-        assert_eq!(
-            (c.size, c.fps, c.exposure_us, c.allow_auto),
-            (Some((640, 480)), Some(15), Some(5000), true)
-        );
-        assert_eq!(parse_spec("0").unwrap().1, NokhwaConfig::default());
-        assert!(parse_spec("x").unwrap_err().to_string().contains("index"));
-        assert!(parse_spec("0?format=Y16")
-            .unwrap_err()
-            .to_string()
-            .contains("cannot deliver Y16"));
-        assert!(parse_spec("0?gain=3")
-            .unwrap_err()
-            .to_string()
-            .contains("unknown camera option"));
-    }
-
-    #[test]
-    fn formats_map_both_ways() {
-        for f in [
-            PixelFormat::Yuyv,
-            PixelFormat::Mjpg,
-            PixelFormat::Grey,
-            PixelFormat::Rgb3,
-        ] {
-            assert_eq!(pixel_format(frame_format(f).unwrap()), Some(f));
-        }
-        assert_eq!(frame_format(PixelFormat::Y16), None);
-        assert_eq!(pixel_format(FrameFormat::NV12), None);
-    }
-
-    #[test]
-    fn exposure_units_round_trip() {
-        let v4l = ExposureUnits::HundredMicros;
-        assert_eq!(v4l.code(10_050), Some(101));
-        assert_eq!(v4l.micros(101), Some(10_100));
-        let msmf = ExposureUnits::Log2Seconds;
-        // 10 ms is between 2^-7 s (7.8 ms) and 2^-6 s (15.6 ms); the nearer is -7.
-        assert_eq!(msmf.code(10_000), Some(-7));
-        assert_eq!(msmf.micros(-7), Some(7_813));
-        assert_eq!(msmf.micros(0), Some(1_000_000));
-        assert_eq!(ExposureUnits::Unknown.code(1000), None);
-    }
 
     /// A camera that hands out scripted frames, then blocks as a stalled one does.
     struct Script {
