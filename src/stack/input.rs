@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 use super::image_io::{self, LoadOptions};
-use super::{diligent, lp, session, Frame, FrameKind, FrameMeta, Stack};
+use super::{diligent, lp, pairing, session, Frame, FrameKind, FrameMeta, Stack};
 use crate::stack::{LightSource, Lights};
 use crate::{Error, Result};
 
@@ -96,22 +96,30 @@ fn light_meta(file: &str, k: usize) -> FrameMeta {
     }
 }
 
-/// Resolve a frame name from a light file against the folder (tolerating a path prefix).
-fn resolve_frame(dir: &Path, name: &str) -> Result<PathBuf> {
+/// Resolve a frame name from a light file against the folder's images, the way
+/// [`pairing`] matches names (directory prefixes and case tolerated); returns the path
+/// and the file's own name.
+fn resolve_frame(dir: &Path, images: &[String], name: &str, source: &Path) -> Result<(PathBuf, String)> {
     let direct = dir.join(name);
     if direct.is_file() {
-        return Ok(direct);
+        return Ok((direct, name.to_string()));
     }
-    let base = Path::new(&name.replace('\\', "/"))
-        .file_name()
-        .map(|b| dir.join(b))
-        .filter(|p| p.is_file());
-    base.ok_or_else(|| {
-        Error::Invalid(format!(
-            "frame {name:?} listed in the light file is missing from {}",
+    match pairing::match_one(name, images, source)? {
+        Some(k) => Ok((dir.join(&images[k]), images[k].clone())),
+        None => Err(Error::Invalid(format!(
+            "frame {name:?} listed in {} is missing from {}",
+            source.display(),
             dir.display()
-        ))
-    })
+        ))),
+    }
+}
+
+/// The images of a folder that are frames (not masks), in natural order.
+fn frame_images(dir: &Path) -> Result<Vec<String>> {
+    Ok(list_dir(dir)?
+        .into_iter()
+        .filter(|n| image_io::is_image_name(n) && !is_mask_name(n))
+        .collect())
 }
 
 /// Load frames by path, in parallel, into a stack.
@@ -146,7 +154,27 @@ pub fn load_frames(paths: &[(PathBuf, String)], opts: LoadOptions) -> Result<Sta
     Stack::new(frames, white)
 }
 
-/// Read lights from any supported light file, for the given frame names.
+/// Check that a light file without frame names has one light per frame, and say on
+/// stderr that its lights pair with the frames in order.
+fn pair_by_order(path: &Path, lights: usize, files: &[String]) -> Result<()> {
+    if lights != files.len() {
+        return Err(Error::Invalid(format!(
+            "{} has {lights} lights but the input has {} frames",
+            path.display(),
+            files.len()
+        )));
+    }
+    tracing::warn!(
+        "{} names no frames: its {lights} lights pair with the frames in folder order ({} first)",
+        path.display(),
+        files.first().map(String::as_str).unwrap_or_default()
+    );
+    Ok(())
+}
+
+/// Read lights from any supported light file for the given frames, in frame order. A
+/// file that names frames (`.lp`, `lights.json`) pairs with them by name and refuses a
+/// mismatch; one that names none pairs in order, and says so.
 pub fn read_lights_file(path: &Path, files: &[String]) -> Result<Lights> {
     let name = path
         .file_name()
@@ -154,23 +182,49 @@ pub fn read_lights_file(path: &Path, files: &[String]) -> Result<Lights> {
         .unwrap_or_default();
     if name.ends_with(".json") {
         let l = Lights::read_json(path)?;
-        if l.len() != files.len() {
+        let names: Vec<String> = l.lights.iter().map(|x| x.file.trim().to_string()).collect();
+        let named = names.iter().filter(|n| !n.is_empty()).count();
+        let order: Vec<usize> = if named == 0 {
+            pair_by_order(path, l.len(), files)?;
+            (0..files.len()).collect()
+        } else if named < names.len() {
             return Err(Error::Invalid(format!(
-                "{} has {} lights but the input has {} frames",
+                "{}: {} of its {} lights name no frame (give every light its `file` or none)",
                 path.display(),
-                l.len(),
-                files.len()
+                names.len() - named,
+                names.len()
             )));
-        }
-        return Ok(l);
+        } else {
+            pairing::by_name(files, &names, path)?
+        };
+        let lights = order
+            .iter()
+            .zip(files)
+            .map(|(&i, file)| crate::stack::Light {
+                file: file.clone(),
+                ..l.lights[i].clone()
+            })
+            .collect();
+        return Ok(Lights { lights });
     }
     if name.ends_with(".lp") {
         let entries = lp::read(path)?;
-        let dirs: Vec<_> = entries.iter().map(|e| e.direction).collect();
+        let dirs: Vec<_> = if lp::has_names(&entries) {
+            let names: Vec<String> = entries.iter().map(|e| e.file.clone()).collect();
+            pairing::by_name(files, &names, path)?
+                .into_iter()
+                .map(|i| entries[i].direction)
+                .collect()
+        } else {
+            pair_by_order(path, entries.len(), files)?;
+            entries.iter().map(|e| e.direction).collect()
+        };
         return Lights::from_directions(files, &dirs, LightSource::File);
     }
     // `x y z` rows, optionally after a count line (`reference-lights.txt` style).
-    Lights::from_directions(files, &read_direction_rows(path)?, LightSource::File)
+    let dirs = read_direction_rows(path)?;
+    pair_by_order(path, dirs.len(), files)?;
+    Lights::from_directions(files, &dirs, LightSource::File)
 }
 
 /// Read a light file that may begin with a bare count line (`12` then `x y z` rows).
@@ -188,22 +242,24 @@ fn read_direction_rows(path: &Path) -> Result<Vec<[f64; 3]>> {
 /// Load any input folder.
 pub fn load(dir: &Path, opts: &InputOptions) -> Result<Input> {
     let kind = detect(dir)?;
+    // A session's own lights.json pairs with its frames like a `--lights` file.
+    let mut light_file = opts.lights.clone();
     let (mut stack, mut lights) = match kind {
         InputKind::Session => {
             let (stack, _) = session::read_stack(dir)?;
             let lj = dir.join("lights.json");
-            let lights = if lj.is_file() {
-                Some(Lights::read_json(&lj)?)
-            } else {
-                None
-            };
-            (stack, lights)
+            if lj.is_file() && light_file.is_none() {
+                light_file = Some(lj);
+            }
+            (stack, None)
         }
         InputKind::Diligent => {
-            let names = diligent::read_filenames(&dir.join("filenames.txt"))?;
+            let list = dir.join("filenames.txt");
+            let names = diligent::read_filenames(&list)?;
+            let images = frame_images(dir)?;
             let paths: Vec<_> = names
                 .iter()
-                .map(|n| resolve_frame(dir, n).map(|p| (p, n.clone())))
+                .map(|n| resolve_frame(dir, &images, n, &list).map(|(p, _)| (p, n.clone())))
                 .collect::<Result<_>>()?;
             let stack = load_frames(&paths, opts.load)?;
             let dirs = diligent::read_triples(&dir.join("light_directions.txt"))?;
@@ -217,21 +273,28 @@ pub fn load(dir: &Path, opts: &InputOptions) -> Result<Input> {
                 .find(|n| n.to_ascii_lowercase().ends_with(".lp"))
                 .cloned()
                 .unwrap_or_default();
-            let entries = lp::read(&dir.join(&lp_name))?;
-            let paths: Vec<_> = entries
-                .iter()
-                .map(|e| resolve_frame(dir, &e.file).map(|p| (p, e.file.clone())))
-                .collect::<Result<_>>()?;
-            let stack = load_frames(&paths, opts.load)?;
-            let files: Vec<String> = entries.iter().map(|e| e.file.clone()).collect();
-            let dirs: Vec<_> = entries.iter().map(|e| e.direction).collect();
-            (stack, Some(Lights::from_directions(&files, &dirs, LightSource::File)?))
+            let lp_path = dir.join(&lp_name);
+            let entries = lp::read(&lp_path)?;
+            let images = frame_images(dir)?;
+            if lp::has_names(&entries) {
+                let paths: Vec<_> = entries
+                    .iter()
+                    .map(|e| resolve_frame(dir, &images, &e.file, &lp_path))
+                    .collect::<Result<_>>()?;
+                let stack = load_frames(&paths, opts.load)?;
+                let files: Vec<String> = paths.iter().map(|(_, f)| f.clone()).collect();
+                let dirs: Vec<_> = entries.iter().map(|e| e.direction).collect();
+                (stack, Some(Lights::from_directions(&files, &dirs, LightSource::File)?))
+            } else {
+                pair_by_order(&lp_path, entries.len(), &images)?;
+                let paths: Vec<_> = images.iter().map(|n| (dir.join(n), n.clone())).collect();
+                let dirs: Vec<_> = entries.iter().map(|e| e.direction).collect();
+                let stack = load_frames(&paths, opts.load)?;
+                (stack, Some(Lights::from_directions(&images, &dirs, LightSource::File)?))
+            }
         }
         InputKind::Images => {
-            let names: Vec<String> = list_dir(dir)?
-                .into_iter()
-                .filter(|n| image_io::is_image_name(n) && !is_mask_name(n))
-                .collect();
+            let names = frame_images(dir)?;
             if names.is_empty() {
                 return Err(Error::Invalid(format!("no images in {}", dir.display())));
             }
@@ -240,7 +303,7 @@ pub fn load(dir: &Path, opts: &InputOptions) -> Result<Input> {
         }
     };
     let files: Vec<String> = stack.frames.iter().map(|f| f.meta.file.clone()).collect();
-    if let Some(lp) = &opts.lights {
+    if let Some(lp) = &light_file {
         lights = Some(read_lights_file(lp, &files)?);
     }
     let intensities = opts

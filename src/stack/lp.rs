@@ -1,6 +1,8 @@
 //! The RTI `.lp` light file: a count, then `filename x y z` per light. Parsed
 //! defensively: decimal commas, tabs and repeated spaces, CRLF line ends, a BOM, blank
 //! lines, and file names that contain spaces (the last three tokens are the vector).
+//! A file whose lines are all bare `x y z` names no frames: its lights pair with the
+//! frames in order.
 
 use std::path::Path;
 
@@ -10,6 +12,7 @@ use crate::{Error, Result};
 /// One `.lp` entry.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LpEntry {
+    /// The frame's file name as written (empty in a file of bare `x y z` lines).
     pub file: String,
     pub direction: Vec3,
 }
@@ -51,7 +54,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<LpEntry>> {
             Some(count_line),
         ));
     }
-    let mut out = Vec::with_capacity(count);
+    let mut out: Vec<LpEntry> = Vec::with_capacity(count);
     for (line_no, line) in lines {
         if out.len() == count {
             return Err(Error::format(
@@ -61,7 +64,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<LpEntry>> {
             ));
         }
         let toks: Vec<&str> = line.split_whitespace().collect();
-        if toks.len() < 4 {
+        if toks.len() < 3 {
             return Err(Error::format(
                 format!("expected `filename x y z`, found {line:?}"),
                 path,
@@ -82,8 +85,18 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<LpEntry>> {
                 Some(line_no),
             ));
         }
+        let file = toks[..n - 3].join(" ");
+        if let Some(first) = out.first() {
+            if first.file.is_empty() != file.is_empty() {
+                return Err(Error::format(
+                    "mixes lines with and without a file name",
+                    path,
+                    Some(line_no),
+                ));
+            }
+        }
         out.push(LpEntry {
-            file: toks[..n - 3].join(" "),
+            file,
             direction: crate::geom::scale(v, 1.0 / norm),
         });
     }
@@ -95,6 +108,11 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<LpEntry>> {
         ));
     }
     Ok(out)
+}
+
+/// Whether the entries name their frames (parsing guarantees all do or none does).
+pub fn has_names(entries: &[LpEntry]) -> bool {
+    entries.first().is_some_and(|e| !e.file.is_empty())
 }
 
 /// Read and parse a `.lp` file.
@@ -133,6 +151,17 @@ mod tests {
         assert!(parse("", p()).is_err());
         assert!(parse("x\n", p()).is_err());
         assert!(parse("1\na.png 0 nan 1\n", p()).is_err());
+        let err = parse("2\na.png 0 0 1\n0 0.5 0.8\n", p()).unwrap_err().to_string();
+        assert!(err.contains("t.lp:3") && err.contains("mixes lines"), "{err}");
+        assert!(parse("1\n0 1\n", p()).is_err());
+    }
+
+    #[test]
+    fn bare_vectors_name_no_frames() {
+        let e = parse("2\n0 0 1\n0,6 0 0,8\n", p()).unwrap();
+        assert!(!has_names(&e));
+        assert_eq!(e[1].direction, [0.6, 0.0, 0.8]);
+        assert!(has_names(&parse("1\na.png 0 0 1\n", p()).unwrap()));
     }
 
     proptest! {

@@ -10,6 +10,7 @@ pub mod input;
 pub mod lights;
 pub mod lp;
 pub mod manifest;
+pub mod pairing;
 pub mod session;
 
 use rayon::prelude::*;
