@@ -39,7 +39,11 @@ fn empty_folder() {
         "no images",
         &out,
     );
-    expect_failure(&["calibrate", empty.to_str().unwrap()], "no images", &out);
+    expect_failure(
+        &["calibrate", empty.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        "no images",
+        &out,
+    );
 }
 
 #[test]

@@ -94,7 +94,12 @@ fn no_sphere_in_view_is_a_clear_error() {
         rgbn::stack::image_io::save_png16(&inp.join(format!("f{k}.png")), &img).unwrap();
     }
     common::one_line_error(
-        &["calibrate", inp.to_str().unwrap()],
+        &[
+            "calibrate",
+            inp.to_str().unwrap(),
+            "--out",
+            d.path().join("cal").to_str().unwrap(),
+        ],
         "found neither a mirror sphere nor a white sphere",
     );
 }
@@ -152,7 +157,14 @@ fn station_file_pins_spheres_and_camera() {
     // A station file with a typo names it.
     std::fs::write(&sp, r#"{"spheres": [{"kind": "mirror", "cirle": [1, 2, 3]}]}"#).unwrap();
     common::one_line_error(
-        &["calibrate", s.to_str().unwrap(), "--station", sp.to_str().unwrap()],
+        &[
+            "calibrate",
+            s.to_str().unwrap(),
+            "--station",
+            sp.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
         "unknown field `cirle`",
     );
 }
@@ -206,7 +218,12 @@ fn a_white_sphere_without_mirror_must_be_asked_for() {
         rgbn::stack::image_io::save_png16(&p, &img).unwrap();
     }
     common::one_line_error(
-        &["calibrate", s.to_str().unwrap()],
+        &[
+            "calibrate",
+            s.to_str().unwrap(),
+            "--out",
+            d.path().join("cal").to_str().unwrap(),
+        ],
         "found a white sphere but no mirror sphere",
     );
     let out = d.path().join("cal/lights.lp");
@@ -230,10 +247,11 @@ fn two_mirror_calibration_drives_the_near_light_solver() {
     let s = d.path().join("s");
     let sp = s.to_str().unwrap();
     common::run_json(&["sim", "--rig", "near", "--two-mirrors", "--lights", "24", "--out", sp]);
-    let cal = common::run_json(&["calibrate", sp]);
+    let cal_dir = d.path().join("cal");
+    let cal = common::run_json(&["calibrate", sp, "--out", cal_dir.to_str().unwrap()]);
     assert_eq!(cal["positions"], 24, "{cal}");
     let truth = s.join("truth/normals.png");
-    let lights = s.join("lights.json");
+    let lights = cal_dir.join("lights.json");
     let solve = |extra: &[&str], out: &str| -> f64 {
         let out = d.path().join(out);
         let mut a = vec![
@@ -254,4 +272,75 @@ fn two_mirror_calibration_drives_the_near_light_solver() {
     eprintln!("calibrated near lights: {near:.2}° near, {directional:.2}° directional");
     assert!(near <= 1.0, "near-light solve with calibrated positions: {near}°");
     assert!(directional > 3.0 * near, "directional {directional}° vs near {near}°");
+}
+
+#[test]
+fn calibrate_writes_only_where_told_and_names_the_frames_it_is_for() {
+    let d = tempfile::tempdir().unwrap();
+    let s = d.path().join("s");
+    sim(&s, &[]);
+    // Without --out nothing is written into the data folder.
+    let o = common::run(&["calibrate", s.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--out"));
+    for f in ["lights.lp", "lights.json", "spheres.json", "calib-overlay.png"] {
+        assert!(!s.join(f).exists(), "{f} written into the input");
+    }
+    // The object was shot separately under the same lights, its frames named its own way.
+    let obj = d.path().join("obj");
+    std::fs::create_dir_all(&obj).unwrap();
+    for k in 0..8 {
+        std::fs::copy(s.join(format!("{:03}.png", k + 1)), obj.join(format!("obj.{k}.png"))).unwrap();
+    }
+    let cal = d.path().join("cal");
+    let v = common::run_json(&[
+        "calibrate",
+        s.to_str().unwrap(),
+        "--for",
+        obj.to_str().unwrap(),
+        "--out",
+        cal.to_str().unwrap(),
+    ]);
+    assert_eq!(v["lights"], 8);
+    let lp = std::fs::read_to_string(cal.join("lights.lp")).unwrap();
+    let names: Vec<&str> = lp.lines().skip(1).filter_map(|l| l.split_whitespace().next()).collect();
+    assert_eq!(names, (0..8).map(|k| format!("obj.{k}.png")).collect::<Vec<_>>());
+    let solved = common::run_json(&[
+        "solve",
+        obj.to_str().unwrap(),
+        "--lights",
+        cal.join("lights.lp").to_str().unwrap(),
+        "--out",
+        d.path().join("r").to_str().unwrap(),
+    ]);
+    assert_eq!(solved["lights"], 8);
+    // A light file naming the sphere frames is refused for the object, and says what to do.
+    let own = d.path().join("own.lp");
+    common::run_json(&["calibrate", s.to_str().unwrap(), "--out", own.to_str().unwrap()]);
+    common::one_line_error(
+        &[
+            "solve",
+            obj.to_str().unwrap(),
+            "--lights",
+            own.to_str().unwrap(),
+            "--out",
+            d.path().join("r2").to_str().unwrap(),
+        ],
+        "frame obj.0.png has no light",
+    );
+    // --for a folder of another size is refused before anything is written.
+    std::fs::remove_file(obj.join("obj.7.png")).unwrap();
+    let bad = d.path().join("bad");
+    common::one_line_error(
+        &[
+            "calibrate",
+            s.to_str().unwrap(),
+            "--for",
+            obj.to_str().unwrap(),
+            "--out",
+            bad.to_str().unwrap(),
+        ],
+        "has 7 frames but the calibration input has 8",
+    );
+    assert!(!bad.exists());
 }

@@ -205,7 +205,7 @@ fn replay_of_a_recorded_session_gives_the_same_normals_as_rgbn_solve() {
             std::fs::copy(e.path(), raw.join(e.file_name())).unwrap();
         }
     }
-    rgbn_json(&["calibrate", rec_s]);
+    rgbn_json(&["calibrate", rec_s, "--out", rec_s]);
     assert!(rec.join("lights.json").is_file());
 
     let st = Station::start(dir.path(), &sim_toml(&root, 12, 0, ""));

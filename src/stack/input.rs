@@ -122,6 +122,44 @@ fn frame_images(dir: &Path) -> Result<Vec<String>> {
         .collect())
 }
 
+/// The names of an input's light frames, in the order [`load`] gives them, read
+/// without decoding a frame.
+pub fn frame_names(dir: &Path) -> Result<Vec<String>> {
+    match detect(dir)? {
+        InputKind::Session => {
+            let manifest = super::manifest::Manifest::read(&dir.join(session::MANIFEST))?;
+            let metas: Vec<FrameMeta> = if manifest.complete {
+                manifest.frames
+            } else {
+                session::read_journal(dir)?.into_iter().map(|e| e.meta).collect()
+            };
+            Ok(metas
+                .into_iter()
+                .filter(|m| m.kind == FrameKind::Light)
+                .map(|m| m.file)
+                .collect())
+        }
+        InputKind::Diligent => diligent::read_filenames(&dir.join("filenames.txt")),
+        InputKind::Rti => {
+            let images = frame_images(dir)?;
+            let lp_name = list_dir(dir)?
+                .into_iter()
+                .find(|n| n.to_ascii_lowercase().ends_with(".lp"))
+                .unwrap_or_default();
+            let lp_path = dir.join(lp_name);
+            let entries = lp::read(&lp_path)?;
+            if !lp::has_names(&entries) {
+                return Ok(images);
+            }
+            entries
+                .iter()
+                .map(|e| resolve_frame(dir, &images, &e.file, &lp_path).map(|(_, f)| f))
+                .collect()
+        }
+        InputKind::Images => frame_images(dir),
+    }
+}
+
 /// Load frames by path, in parallel, into a stack.
 pub fn load_frames(paths: &[(PathBuf, String)], opts: LoadOptions) -> Result<Stack> {
     if paths.is_empty() {

@@ -88,7 +88,8 @@ pub fn by_name(frames: &[String], names: &[String], source: &Path) -> Result<Vec
     }
     if let Some(k) = light_of.iter().position(Option::is_none) {
         return Err(Error::Invalid(format!(
-            "frame {} has no light in {}, which names {} (lights pair with frames by file name)",
+            "frame {} has no light in {}, which names {} (lights pair with frames by file name; \
+             `rgbn calibrate SPHERES --for INPUT` writes lights named for INPUT's frames)",
             frames[k],
             source.display(),
             sample_names(names)
