@@ -28,7 +28,8 @@ pub struct RenderArgs {
     /// Key light direction X,Y,Z (camera frame: x right, y up, z towards the camera).
     #[arg(long, value_name = "X,Y,Z")]
     pub light: Option<String>,
-    /// Output PNG (a folder for `--style all`, one PNG per style).
+    /// Output image, in the format its extension names (.png, .jpg, .tif, .exr); a folder
+    /// for `--style all` (one PNG per style).
     #[arg(long, required_unless_present = "list_params")]
     pub out: Option<PathBuf>,
     /// Set any style parameter, e.g. `--param toon.bands=4 --param lines.contour_width=3`.
@@ -113,8 +114,101 @@ fn list_params() -> serde_json::Value {
     json!({"styles": render::STYLES, "params": all})
 }
 
-fn save(path: &Path, pic: &render::Picture) -> anyhow::Result<()> {
-    image_io::save_png8(path, pic.width() as usize, pic.height() as usize, 3, pic.as_raw())?;
+/// The image formats `--out` can name, by extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Format {
+    Png,
+    Jpeg,
+    Tiff,
+    Exr,
+}
+
+const FORMATS: &str = ".png, .jpg/.jpeg, .tif/.tiff or .exr";
+
+impl Format {
+    /// The format a file name's extension names, if it names one.
+    fn of(path: &Path) -> Option<Self> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "png" => Some(Self::Png),
+            "jpg" | "jpeg" => Some(Self::Jpeg),
+            "tif" | "tiff" => Some(Self::Tiff),
+            "exr" => Some(Self::Exr),
+            _ => None,
+        }
+    }
+}
+
+/// Check `--out` against `--style` before any work: one style writes the file its
+/// extension names; `all` writes a folder of PNGs.
+fn check_out(out: &Path, all: bool) -> anyhow::Result<Option<Format>> {
+    let ext = out.extension().map(|e| e.to_string_lossy().into_owned());
+    match (all, ext) {
+        (true, Some(e)) if Format::of(out).is_some() => bail!(
+            "--style all writes one PNG per style into a folder, but --out {} names a .{e} image; give a folder",
+            out.display()
+        ),
+        (true, _) => {
+            if out.is_file() {
+                bail!("--style all writes into a folder, but {} is a file", out.display());
+            }
+            Ok(None)
+        }
+        (false, None) => bail!(
+            "--out {} has no extension; name the image format: {FORMATS}",
+            out.display()
+        ),
+        (false, Some(e)) => match Format::of(out) {
+            Some(f) => Ok(Some(f)),
+            None => bail!("--out {}: cannot write .{e} images; use {FORMATS}", out.display()),
+        },
+    }
+}
+
+/// Write a picture (8-bit sRGB RGB) in `format`, atomically. EXR holds linear floats.
+fn save(path: &Path, pic: &render::Picture, format: Format) -> anyhow::Result<()> {
+    use image::ImageEncoder as _;
+    let (w, h) = (pic.width(), pic.height());
+    let raw = pic.as_raw();
+    let encoded = |enc: &dyn Fn(&mut Vec<u8>) -> image::ImageResult<()>| -> anyhow::Result<Vec<u8>> {
+        let mut buf = Vec::new();
+        enc(&mut buf).with_context(|| format!("cannot encode {}", path.display()))?;
+        Ok(buf)
+    };
+    match format {
+        Format::Png => image_io::save_png8(path, w as usize, h as usize, 3, raw)?,
+        Format::Jpeg => {
+            let bytes = encoded(&|buf| {
+                image::codecs::jpeg::JpegEncoder::new_with_quality(buf, 92).write_image(
+                    raw,
+                    w,
+                    h,
+                    image::ExtendedColorType::Rgb8,
+                )
+            })?;
+            rgbn::atomic::write(path, &bytes)?;
+        }
+        Format::Tiff => {
+            let bytes = encoded(&|buf| {
+                image::codecs::tiff::TiffEncoder::new(std::io::Cursor::new(buf)).write_image(
+                    raw,
+                    w,
+                    h,
+                    image::ExtendedColorType::Rgb8,
+                )
+            })?;
+            rgbn::atomic::write(path, &bytes)?;
+        }
+        Format::Exr => {
+            let plane = |c: usize| -> Vec<f32> {
+                raw.chunks_exact(3)
+                    .map(|p| image_io::srgb_to_linear(f32::from(p[c]) / 255.0))
+                    .collect()
+            };
+            let (r, g, b) = (plane(0), plane(1), plane(2));
+            rgbn::rgbn::exr_io::write_channels(path, w as usize, h as usize, &[("R", &r), ("G", &g), ("B", &b)])?;
+        }
+    }
     Ok(())
 }
 
@@ -147,9 +241,11 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<serde_json::Value> {
     let (Some(dir), Some(out)) = (&args.dir, &args.out) else {
         bail!("RGBN_DIR and --out are required");
     };
-    if args.style != "all" {
+    let all = args.style == "all";
+    if !all {
         render::check_style(&args.style)?;
     }
+    let format = check_out(out, all)?;
     let opts = options(args)?;
     let t0 = Instant::now();
     let path = dir.join("rgbn.exr");
@@ -162,18 +258,18 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<serde_json::Value> {
         vec![args.style.clone()]
     };
     let mut files = Vec::new();
-    if args.style == "all" {
+    if all {
         rgbn::atomic::create_dir(out)?;
     }
     for style in &styles {
         let t = Instant::now();
         let pic = render::render(&rgbn, style, &opts).with_context(|| format!("style {style}"))?;
-        let file = if args.style == "all" {
+        let file = if all {
             out.join(format!("{style}.png"))
         } else {
             out.clone()
         };
-        save(&file, &pic)?;
+        save(&file, &pic, format.unwrap_or(Format::Png))?;
         timings.insert(style.clone(), json!(t.elapsed().as_secs_f64()));
         files.push(file.display().to_string());
     }
