@@ -344,3 +344,26 @@ fn calibrate_writes_only_where_told_and_names_the_frames_it_is_for() {
     );
     assert!(!bad.exists());
 }
+
+/// Photographs of an object with no sphere in view: the refusal says that no sphere
+/// was found and what to pass, for `calibrate` and for `process`.
+#[test]
+fn object_photographs_without_spheres_say_so() {
+    let Some(psm) = common::psm_images() else {
+        return;
+    };
+    let cat = psm.join("cat");
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("o");
+    for cmd in ["calibrate", "process"] {
+        let o = common::run(&[cmd, cat.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{cmd}: {err}");
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(lines.len(), 1, "{cmd}: one line on stderr, got {err}");
+        assert!(lines[0].contains("found no mirror sphere"), "{cmd}: {err}");
+        assert!(lines[0].contains("--lights") && lines[0].contains("--for INPUT"), "{cmd}: {err}");
+        assert!(!lines[0].contains("--allow-missing"), "{cmd}: {err}");
+    }
+    assert!(!out.join("normals.png").exists());
+}

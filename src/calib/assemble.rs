@@ -8,11 +8,10 @@ use serde_json::{json, Map, Value};
 use super::highlight::{self, Highlight};
 use super::near::{self, MirrorGeom};
 use super::view::ViewModel;
-use super::{
-    stats, white, CalibOptions, Calibration, Resolved, SphereOrigins, SpheresReport};
-use crate::stack::{Light, LightSource, Lights};
+use super::{stats, white, CalibOptions, Calibration, FoundSphere, Resolved, SphereOrigins, SpheresReport};
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
+use crate::stack::{Light, LightSource, Lights};
 use crate::{Error, Result};
 
 pub(super) fn lights(
@@ -53,6 +52,9 @@ pub(super) fn lights(
             _ => None,
         })
     };
+    if let Some(((m, _), v)) = spheres.mirrors.first().zip(hls.first()) {
+        refuse_a_false_sphere(m, v, &spheres.mirrors[0].1)?;
+    }
     let geoms = mirror_geoms(&spheres, opts, view);
     let mut notes = Vec::new();
     // Directions first (the white sphere's intensities need them).
@@ -299,6 +301,29 @@ pub(super) fn lights(
 
 /// The common distance of the triangulated lights from the scene centre, when at least
 /// three were triangulated and their distances agree to 10% (a dome).
+/// Refuse a mirror sphere the finder took from the picture when most frames show no
+/// highlight on it: such a circle is part of the object, not a sphere, and leaving the
+/// lights out would leave none.
+fn refuse_a_false_sphere(
+    m: &FoundSphere,
+    highlights: &[Option<std::result::Result<Highlight, highlight::Missing>>],
+    how: &str,
+) -> Result<()> {
+    let tried = highlights.iter().flatten().count();
+    let seen = highlights.iter().flatten().filter(|h| h.is_ok()).count();
+    if how != "auto" || tried < 3 || 2 * seen >= tried {
+        return Ok(());
+    }
+    let c = m.circle;
+    Err(Error::Calibration(format!(
+        "found no mirror sphere: the circle taken for one at ({:.0}, {:.0}), r {:.0} px, shows a highlight \
+         in only {seen} of {tried} frames, so these frames likely hold no spheres; calibrate the sphere frames \
+         with `rgbn calibrate SPHERES --for INPUT --out DIR` and pass --lights DIR/lights.lp, \
+         or pin the sphere with --mirror X,Y,R|MASK.png",
+        c.x, c.y, c.r
+    )))
+}
+
 fn common_dome_radius(positions: &[Option<near::Triangulated>], center: Vec3) -> Option<f64> {
     let mut d: Vec<f64> = positions
         .iter()
