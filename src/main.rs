@@ -2,9 +2,15 @@
 
 mod cli;
 
+use std::io::Write;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+
+/// Exit status of a runtime failure: a device, the disk, a cancelled run.
+const EXIT_FAILURE: u8 = 1;
+/// Exit status of bad usage or bad input (clap's own for a malformed command line).
+const EXIT_USAGE: u8 = 2;
 
 /// Image-sized buffers in transparent huge pages (see `rgbn::huge_pages`).
 #[global_allocator]
@@ -16,7 +22,13 @@ static ALLOCATOR: rgbn::huge_pages::HugePages = rgbn::huge_pages::HugePages;
 /// and a white sphere, solves robust photometric stereo into an RGBN image (colour +
 /// normal per pixel) and renders illustrations from it.
 #[derive(Debug, Parser)]
-#[command(name = "rgbn", version, propagate_version = true)]
+#[command(
+    name = "rgbn",
+    version,
+    propagate_version = true,
+    after_help = "Exit status: 0 done; 1 the work failed (a device, the disk, a cancelled run); \
+                  2 bad usage or bad input (flags, files, data that cannot be calibrated or solved)."
+)]
 struct Cli {
     /// Print exactly one JSON object on stdout (logs go to stderr).
     #[arg(long, global = true)]
@@ -70,16 +82,41 @@ fn run(cli: &Cli) -> anyhow::Result<serde_json::Value> {
     }
 }
 
-fn print_human(v: &serde_json::Value) {
+/// Write the summary of a result (not `--json`): one `key: value` line per field.
+fn write_human(out: &mut impl Write, v: &serde_json::Value) -> std::io::Result<()> {
     if let Some(obj) = v.as_object() {
         for (k, val) in obj {
             match val {
-                serde_json::Value::Array(a) if a.len() > 6 => println!("{k}: {} items", a.len()),
-                serde_json::Value::String(s) => println!("{k}: {s}"),
-                other => println!("{k}: {other}"),
+                serde_json::Value::Array(a) if a.len() > 6 => writeln!(out, "{k}: {} items", a.len())?,
+                serde_json::Value::String(s) => writeln!(out, "{k}: {s}")?,
+                other => writeln!(out, "{k}: {other}")?,
             }
         }
     }
+    out.flush()
+}
+
+/// Exit status of a failure: [`EXIT_USAGE`] when the command line or its input is at
+/// fault, [`EXIT_FAILURE`] when the work itself failed (a device, the disk).
+fn exit_code(e: &anyhow::Error) -> u8 {
+    for cause in e.chain() {
+        if let Some(err) = cause.downcast_ref::<rgbn::Error>() {
+            return match err {
+                rgbn::Error::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => EXIT_USAGE,
+                rgbn::Error::Io { .. } | rgbn::Error::Device { .. } | rgbn::Error::Cancelled => EXIT_FAILURE,
+                _ => EXIT_USAGE,
+            };
+        }
+        if cause.downcast_ref::<std::io::Error>().is_some() {
+            return EXIT_FAILURE;
+        }
+    }
+    EXIT_USAGE
+}
+
+/// Whether an error is a write to a closed pipe (`rgbn ... | head -1`).
+fn is_broken_pipe(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::BrokenPipe
 }
 
 fn main() -> ExitCode {
@@ -95,22 +132,33 @@ fn main() -> ExitCode {
         .with_target(false)
         .without_time()
         .init();
-    match run(&cli) {
+    let result = run(&cli);
+    let mut stdout = std::io::stdout().lock();
+    match result {
         Ok(v) => {
-            if cli.json {
-                println!("{v}");
+            let written = if cli.json {
+                writeln!(stdout, "{v}").and_then(|()| stdout.flush())
             } else {
-                print_human(&v);
+                write_human(&mut stdout, &v)
+            };
+            match written {
+                // The reader has what it wanted: the work is done.
+                Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: cannot write to stdout: {e}");
+                    ExitCode::from(EXIT_FAILURE)
+                }
+                Ok(()) => ExitCode::SUCCESS,
             }
-            ExitCode::SUCCESS
         }
         Err(e) => {
             let msg = format!("{e:#}").replace('\n', " ");
             eprintln!("error: {msg}");
             if cli.json {
-                println!("{}", serde_json::json!({"error": msg}));
+                // The error is on stderr already; a closed stdout changes nothing.
+                let _ = writeln!(stdout, "{}", serde_json::json!({"error": msg})).and_then(|()| stdout.flush());
             }
-            ExitCode::from(2)
+            ExitCode::from(exit_code(&e))
         }
     }
 }
