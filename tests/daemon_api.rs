@@ -21,7 +21,12 @@ fn read_events(st: &Station, path: &str, stop: impl Fn(&str) -> bool) -> String 
     use std::io::Write;
     let mut s = TcpStream::connect(st.addr).unwrap();
     s.set_read_timeout(Some(Duration::from_millis(500))).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\nAccept: text/event-stream\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {}\r\nAccept: text/event-stream\r\n\r\n",
+        st.addr
+    )
+    .unwrap();
     let mut text = String::new();
     let t = std::time::Instant::now();
     let mut buf = [0u8; 8192];

@@ -37,6 +37,14 @@ pub struct StationConfig {
     /// Bearer token required on every API request; mandatory for non-loopback addresses.
     #[serde(default)]
     pub token: Option<String>,
+    /// Names (beyond the listen address and `localhost`) that requests may give as
+    /// `Host`, e.g. `["station.lab"]` when the daemon is reached by that name.
+    #[serde(default)]
+    pub allowed_hosts: Vec<String>,
+    /// Web origins (`https://viewer.lab`) whose pages may call the API; none by default,
+    /// so only the console served by the daemon itself can.
+    #[serde(default)]
+    pub allowed_origins: Vec<String>,
     /// Re-queue sessions that a crash or power loss interrupted, at start-up.
     #[serde(default = "yes")]
     pub auto_resume: bool,

@@ -3,8 +3,9 @@
 //! This is the only async code in the daemon: handlers read the shared [`Daemon`] and
 //! hand anything that touches the disk to a blocking thread. Every error leaves as
 //! `{"error": "..."}` (a middleware rewrites axum's own plain-text rejections too), every
-//! body is capped at [`MAX_BODY`], and when a token is configured every `/api` request
-//! must carry it (`Authorization: Bearer ...`, or `?token=` for `<img>` and
+//! body is JSON and capped at [`MAX_BODY`], every request passes the Host and Origin
+//! rules of [`guard`], and when a token is configured every `/api` request must carry it
+//! (`Authorization: Bearer ...`, the scheme in any case, or `?token=` for `<img>` and
 //! `EventSource`, which cannot set headers).
 
 use std::collections::VecDeque;
@@ -26,6 +27,7 @@ use serde::de::DeserializeOwned;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
+use super::guard::{self, Guard};
 use super::names;
 use super::refusal::Refusal;
 use super::state::{CreateReplay, CreateSession, Daemon};
@@ -72,13 +74,25 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        let bytes = Bytes::from_request(req, state)
-            .await
-            .map_err(|r| ApiError(r.status(), r.body_text()))?;
+        if !guard::is_json(req.headers()) {
+            return Err(guard::not_json(req.headers()));
+        }
+        let bytes = Bytes::from_request(req, state).await.map_err(|r| match r.status() {
+            StatusCode::PAYLOAD_TOO_LARGE => too_large(),
+            status => ApiError(status, r.body_text()),
+        })?;
         serde_json::from_slice(&bytes)
             .map(JsonBody)
             .map_err(|e| ApiError(StatusCode::BAD_REQUEST, format!("malformed request: {e}")))
     }
+}
+
+/// The 413 refusal, naming the limit.
+fn too_large() -> ApiError {
+    ApiError(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        format!("request body too large: the limit is {MAX_BODY} bytes"),
+    )
 }
 
 /// Run blocking work (disk) off the async threads.
@@ -89,8 +103,8 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T, Refusal> + Se
         .map_err(ApiError::from)
 }
 
-/// The whole HTTP surface.
-pub fn router(d: Arc<Daemon>) -> Router {
+/// The whole HTTP surface, behind the request rules of `guard`.
+pub fn router(d: Arc<Daemon>, guard: Guard) -> Router {
     let api = Router::new()
         .route("/health", get(health))
         .route("/devices", get(devices))
@@ -119,6 +133,7 @@ pub fn router(d: Arc<Daemon>) -> Router {
         )
         .nest("/api", api)
         .fallback(|| async { ApiError(StatusCode::NOT_FOUND, "no such endpoint".into()) })
+        .layer(middleware::from_fn_with_state(Arc::new(guard), guard::check))
         .layer(middleware::from_fn(json_errors))
         .layer(DefaultBodyLimit::max(MAX_BODY))
         .with_state(d)
@@ -152,8 +167,10 @@ async fn auth(State(d): State<Arc<Daemon>>, req: Request, next: Next) -> Respons
             .headers()
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .map(str::to_string);
+            .and_then(|v| {
+                let (scheme, token) = v.trim().split_once(' ')?;
+                scheme.eq_ignore_ascii_case("bearer").then(|| token.trim().to_string())
+            });
         let query = req
             .uri()
             .query()
@@ -188,7 +205,9 @@ async fn json_errors(req: Request, next: Next) -> Response {
     let (mut parts, body) = res.into_parts();
     let bytes = axum::body::to_bytes(body, MAX_BODY).await.unwrap_or_default();
     let text = String::from_utf8_lossy(&bytes).trim().to_string();
-    let msg = if text.is_empty() {
+    let msg = if status == StatusCode::PAYLOAD_TOO_LARGE {
+        too_large().1
+    } else if text.is_empty() {
         status.canonical_reason().unwrap_or("error").to_lowercase()
     } else {
         text

@@ -9,7 +9,8 @@
 //!   console shows.
 //! * [`record`]: what is persisted per session, and the start-up scan that finds
 //!   sessions a crash interrupted.
-//! * [`http`]: the API (axum on tokio; the only async part), [`names`]: validation of
+//! * [`http`]: the API (axum on tokio; the only async part), [`guard`]: the Host,
+//!   Origin and content-type rules every request passes, [`names`]: validation of
 //!   every client-supplied name and path.
 //!
 //! Crash safety rests on the capture journal (`stack::session`): a frame counts only
@@ -22,6 +23,7 @@ pub mod config;
 pub mod devices;
 pub mod events;
 pub mod frame_stages;
+pub mod guard;
 pub mod http;
 pub mod live;
 pub mod names;
@@ -87,7 +89,8 @@ pub fn run(config: StationConfig, ready: impl FnOnce(SocketAddr)) -> Result<()> 
             .local_addr()
             .map_err(|e| Error::Invalid(format!("cannot listen on {addr}: {e}")))?;
         ready(bound);
-        let server = axum::serve(listener, http::router(d.clone()));
+        let rules = guard::Guard::new(bound, &d.config.allowed_hosts, &d.config.allowed_origins);
+        let server = axum::serve(listener, http::router(d.clone(), rules));
         let stop = d.clone();
         let signalled = Arc::new(tokio::sync::Notify::new());
         let told = signalled.clone();
