@@ -310,3 +310,35 @@ fn a_full_disk_fails_the_session_clearly_and_it_resumes_once_space_is_freed() {
     assert_eq!(session::read_journal(&sdir).unwrap().len(), LIGHTS + 1);
     st.kill9();
 }
+
+#[test]
+fn sigterm_mid_capture_exits_within_a_second_and_the_session_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("root");
+    // 100 ms per light: a 4 s capture that the signal lands in the middle of.
+    let lights = 40;
+    let toml = sim_toml(&root, lights, 100_000, "");
+    let st = Station::start(dir.path(), &toml);
+    assert_eq!(st.post("/api/sessions", &json!({"name": "s"})).status, 201);
+    let v = poll_until(&st, "s", Duration::from_secs(60), |v| {
+        v["progress"]["frames_done"].as_u64().unwrap_or(0) >= 5
+    });
+    assert_eq!(v["state"], "capturing", "{v}");
+    let t = std::time::Instant::now();
+    let status = st.stop();
+    let took = t.elapsed();
+    assert!(status.success(), "exit {status:?}");
+    assert!(
+        took < Duration::from_secs(1),
+        "SIGTERM took {took:?} to stop the daemon"
+    );
+    let journaled = frames(&root.join("s/session")).len();
+    assert!(
+        journaled < lights + 1,
+        "the capture had not finished: {journaled} frames"
+    );
+    // The next start resumes it and completes the plan.
+    let st = Station::start_config(&dir.path().join("station.toml"), &["--listen", "127.0.0.1:0"]);
+    st.wait_done("s");
+    assert_eq!(frames(&root.join("s/session")).len(), lights + 1);
+}

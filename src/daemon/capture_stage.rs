@@ -33,7 +33,10 @@ pub fn run(d: &Arc<Daemon>, mut dev: OwnedDevices, jobs: &Receiver<Arc<Job>>, ou
             continue;
         }
         let t = Instant::now();
-        match capture_one(d, &mut dev, &job, plan, out) {
+        let busy = d.devices_in_use();
+        let result = capture_one(d, &mut dev, &job, plan, out);
+        drop(busy);
+        match result {
             Ok(()) => {
                 d.timing(&job, "capture", t.elapsed().as_secs_f64());
                 if out.send(Msg::Captured(job.clone())).is_err() {

@@ -117,6 +117,16 @@ pub(super) fn ema(old: Option<f64>, new: f64) -> Option<f64> {
     Some(old.map_or(new, |o| 0.7 * o + 0.3 * new))
 }
 
+/// Clears the daemon's devices-busy flag when dropped; see [`Daemon::devices_in_use`].
+#[derive(Debug)]
+pub struct DevicesInUse<'a>(&'a AtomicBool);
+
+impl Drop for DevicesInUse<'_> {
+    fn drop(&mut self) {
+        self.0.store(false, Ordering::SeqCst);
+    }
+}
+
 /// The daemon's state, shared by the HTTP side and the stage threads.
 pub struct Daemon {
     pub config: StationConfig,
@@ -130,6 +140,10 @@ pub struct Daemon {
     pub stages: StageHealth,
     started: Instant,
     shutting_down: AtomicBool,
+    /// True while the capture stage runs a capture (the devices are in use). Not the
+    /// sessions' state: a capture stopped by a shutdown keeps "capturing" on record so
+    /// the next start resumes it.
+    devices_busy: AtomicBool,
     eta: Mutex<Eta>,
 }
 
@@ -166,6 +180,7 @@ impl Daemon {
             stages: StageHealth::default(),
             started: Instant::now(),
             shutting_down: AtomicBool::new(false),
+            devices_busy: AtomicBool::new(false),
             eta: Mutex::new(Eta::default()),
         }
     }
@@ -413,11 +428,16 @@ impl Daemon {
         }
     }
 
-    /// True while some session is capturing (the devices are busy).
+    /// True while the capture stage is running a capture (the devices are busy).
     pub fn capturing(&self) -> bool {
-        lock(&self.sessions)
-            .values()
-            .any(|e| e.record.state == State::Capturing)
+        self.devices_busy.load(Ordering::SeqCst)
+    }
+
+    /// Mark the devices busy until the returned guard drops (the capture stage holds it
+    /// around each capture, so a shutdown waits for the light to go off and no longer).
+    pub fn devices_in_use(&self) -> DevicesInUse<'_> {
+        self.devices_busy.store(true, Ordering::SeqCst);
+        DevicesInUse(&self.devices_busy)
     }
 }
 
