@@ -69,6 +69,17 @@ function newName() {
   return `s-${d.getFullYear()}${p(d.getMonth() + 1)}${p(d.getDate())}-${p(d.getHours())}${p(d.getMinutes())}${p(d.getSeconds())}`;
 }
 
+// Show a failure in the header pill, coloured as one.
+function showError(text) {
+  const pill = document.getElementById("health");
+  pill.textContent = text;
+  pill.className = "pill error";
+}
+
+// A script error is a failure the operator must see, not a line in a hidden console.
+window.addEventListener("error", (ev) => showError("script error: " + ev.message));
+window.addEventListener("unhandledrejection", (ev) => showError("error: " + ((ev.reason && ev.reason.message) || ev.reason)));
+
 async function refreshHealth() {
   try {
     const h = await api("/api/health");
@@ -79,7 +90,7 @@ async function refreshHealth() {
     document.getElementById("devices").textContent =
       `camera ${d.camera_backend} (${d.camera.width}×${d.camera.height}) · dome ${d.dome_backend} (${d.dome.channels} channels)`;
   } catch (e) {
-    document.getElementById("health").textContent = "unreachable";
+    showError("unreachable: " + e.message);
   }
 }
 
@@ -135,6 +146,8 @@ function fileUrl(name, path) {
 let shownResults = null;
 function renderResults(s) {
   const box = document.getElementById("results");
+  // A list entry carries no files or styles: the results wait for the session's full view.
+  if (s.state === "done" && !(Array.isArray(s.files) && Array.isArray(s.styles))) return;
   const key = s.name + ":" + s.state + ":" + (s.files || []).length;
   if (shownResults === key) return;
   shownResults = key;
@@ -229,7 +242,7 @@ async function loadSessions() {
     for (const s of list) upsert(s);
     if (selected && sessions.has(selected)) select(selected);
   } catch (e) {
-    document.getElementById("health").textContent = "error: " + e.message;
+    showError("error: " + e.message);
   }
 }
 
