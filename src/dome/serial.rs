@@ -47,10 +47,12 @@ pub struct SerialOptions {
     /// How long to wait for a reply before re-sending. USB-serial adaptors buffer for up
     /// to 16 ms each way, so 50 ms leaves room.
     pub reply_timeout_ms: u64,
-    /// How long one command may take, retries included, before it fails.
+    /// How long a command may go without hearing from the controller, retries
+    /// included, before it fails; while the controller answers with frames the line
+    /// garbles, the command keeps trying for up to eight times this.
     pub command_timeout_ms: u64,
-    /// How long to wait for the banner after opening: Arduino-style boards reset on
-    /// open and take 1.5-2 s to boot.
+    /// How long to wait for the banner after opening (the same way): Arduino-style
+    /// boards reset on open and take 1.5-2 s to boot.
     pub banner_timeout_ms: u64,
     /// How long to keep reopening a port that went away (cable pulled).
     pub reconnect_timeout_ms: u64,

@@ -17,6 +17,11 @@ use crate::{Error, Result};
 /// few milliseconds.
 const READ_POLL: Duration = Duration::from_millis(2);
 
+/// A command or handshake gives up once the controller has been silent for its timeout;
+/// while the controller keeps answering (with frames the line garbles), it keeps trying
+/// for up to this many times the timeout.
+const TIMEOUT_WHILE_HEARD: u32 = 8;
+
 /// Counters that say how rough the line has been.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct LinkStats {
@@ -45,8 +50,21 @@ pub(super) struct Link {
     boot_id: Option<u16>,
     reset_noticed: bool,
     last_tx: Instant,
+    /// When a byte last came from the controller.
+    last_heard: Instant,
+    /// A frame from the controller was lost to the line since the flag was last cleared:
+    /// the reply awaited may have been it, so waiting longer is useless.
+    frame_lost: bool,
     opened_once: bool,
     pub(super) stats: LinkStats,
+}
+
+/// Whether an exchange begun at `start` with `limit` should give up at `now`: the
+/// controller has been silent for `limit`, or has answered only garbage for
+/// [`TIMEOUT_WHILE_HEARD`] times it.
+fn gives_up(start: Instant, last_heard: Instant, limit: Duration, now: Instant) -> bool {
+    let silent = now.saturating_duration_since(last_heard.max(start));
+    silent >= limit || now.saturating_duration_since(start) >= limit * TIMEOUT_WHILE_HEARD
 }
 
 impl Link {
@@ -64,6 +82,8 @@ impl Link {
             boot_id: None,
             reset_noticed: false,
             last_tx: Instant::now(),
+            last_heard: Instant::now(),
+            frame_lost: false,
             opened_once: false,
             stats: LinkStats::default(),
         }
@@ -130,25 +150,36 @@ impl Link {
     /// Boards may be rebooting when the port opens (DTR reset) and miss a `Hello`, so
     /// keep asking, with backoff, until a banner comes: ours or the unsolicited boot one.
     fn handshake(&mut self) -> Result<()> {
-        let deadline = Instant::now() + Duration::from_millis(self.opts.banner_timeout_ms);
-        let mut wait = Duration::from_millis(self.opts.reply_timeout_ms);
+        let start = Instant::now();
+        let limit = Duration::from_millis(self.opts.banner_timeout_ms);
+        let base = Duration::from_millis(self.opts.reply_timeout_ms);
+        let mut wait = base;
         loop {
             let seq = self.take_seq();
             self.send(seq, &Command::Hello)?;
             if let Some(Reply::Banner(banner)) = self.await_reply(seq, wait, true)? {
                 return self.accept_banner(banner);
             }
-            if Instant::now() >= deadline {
+            if gives_up(start, self.last_heard, limit, Instant::now()) {
                 return Err(Error::device(
                     DeviceErrorKind::Timeout,
                     format!(
-                        "no banner from the dome controller within {} ms: {}",
-                        self.opts.banner_timeout_ms,
+                        "no banner from the dome controller within {} ms ({} ms silent): {}",
+                        start.elapsed().as_millis(),
+                        Instant::now()
+                            .saturating_duration_since(self.last_heard.max(start))
+                            .as_millis(),
                         self.path.display()
                     ),
                 ));
             }
-            wait = (wait * 2).min(Duration::from_millis(500));
+            // A booting board is silent: ask less often. One that answers garbage is up:
+            // ask again at once.
+            wait = if self.last_heard > start {
+                base * 2
+            } else {
+                (wait * 2).min(Duration::from_millis(500))
+            };
         }
     }
 
@@ -193,7 +224,7 @@ impl Link {
     pub(super) fn transact(&mut self, command: &Command) -> Result<Reply> {
         let seq = self.take_seq();
         let start = Instant::now();
-        let deadline = start + Duration::from_millis(self.opts.command_timeout_ms);
+        let limit = Duration::from_millis(self.opts.command_timeout_ms);
         let base = Duration::from_millis(self.opts.reply_timeout_ms);
         let mut attempt: u32 = 0;
         loop {
@@ -208,13 +239,16 @@ impl Link {
                 self.stats.commands += 1;
                 return Ok(reply);
             }
-            if Instant::now() >= deadline {
+            if gives_up(start, self.last_heard, limit, Instant::now()) {
                 return Err(Error::device(
                     DeviceErrorKind::Timeout,
                     format!(
-                        "no reply to {command:?} after {} attempts in {} ms: {}",
+                        "no reply to {command:?} after {} attempts in {} ms ({} ms silent): {}",
                         attempt + 1,
                         start.elapsed().as_millis(),
+                        Instant::now()
+                            .saturating_duration_since(self.last_heard.max(start))
+                            .as_millis(),
                         self.path.display()
                     ),
                 ));
@@ -264,6 +298,7 @@ impl Link {
                     return Err(self.disconnected(&e));
                 }
                 Ok(n) => {
+                    self.last_heard = Instant::now();
                     self.rx[..n].copy_from_slice(&rx[..n]);
                     self.rx_pos = 0;
                     self.rx_len = n;
@@ -285,10 +320,17 @@ impl Link {
     /// `want_banner` (a handshake takes either banner as the answer).
     fn await_reply(&mut self, seq: u16, wait: Duration, want_banner: bool) -> Result<Option<Reply>> {
         let deadline = Instant::now() + wait;
+        self.frame_lost = false;
         loop {
             if let Some(byte) = self.next_byte()? {
                 if let Some(reply) = self.take_frame(byte, seq, want_banner) {
                     return Ok(Some(reply));
+                }
+                // The line ate a frame, most likely the reply: ask again now rather
+                // than wait out the deadline (the controller answers a repeat from
+                // memory).
+                if self.frame_lost && self.rx_pos == self.rx_len {
+                    return Ok(None);
                 }
             }
             // Checked per byte too: a line spewing garbage must not hold us past the
@@ -307,6 +349,7 @@ impl Link {
         };
         let Some((got_seq, reply)) = parsed else {
             self.stats.bad_frames += 1;
+            self.frame_lost = true;
             return None;
         };
         if got_seq == 0 {
