@@ -153,3 +153,28 @@ fn the_documented_curl_examples_work() {
         );
     }
 }
+
+#[test]
+fn listen_and_token_settings_name_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("root");
+    let config = dir.path().join("station.toml");
+    std::fs::write(&config, sim_toml(&root, 4, 0, "")).unwrap();
+    // `localhost:PORT` is a loopback listen address.
+    let st = Station::start_config(&config, &["--listen", "localhost:0"]);
+    assert!(st.addr.ip().is_loopback(), "{}", st.addr);
+    assert_eq!(st.get("/api/health").status, 200);
+    drop(st);
+    // A short token from the environment is blamed on the environment.
+    let o = std::process::Command::new(daemon_util::rgbn_bin())
+        .args(["daemon", "--config", config.to_str().unwrap()])
+        .env("RGBN_DAEMON_TOKEN", "short")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("the API token from RGBN_DAEMON_TOKEN has 5 characters"),
+        "{err}"
+    );
+}

@@ -37,6 +37,9 @@ pub struct StationConfig {
     /// Bearer token required on every API request; mandatory for non-loopback addresses.
     #[serde(default)]
     pub token: Option<String>,
+    /// Whether `token` came from [`TOKEN_ENV`] rather than the file (for messages).
+    #[serde(skip)]
+    pub token_from_env: bool,
     /// Names (beyond the listen address and `localhost`) that requests may give as
     /// `Host`, e.g. `["station.lab"]` when the daemon is reached by that name.
     #[serde(default)]
@@ -303,6 +306,7 @@ impl StationConfig {
         if let Ok(t) = std::env::var(TOKEN_ENV) {
             if !t.is_empty() {
                 cfg.token = Some(t);
+                cfg.token_from_env = true;
             }
         }
         cfg.check()?;
@@ -337,7 +341,12 @@ impl StationConfig {
     /// The address to bind, refusing a non-loopback one without a token: the API can
     /// start captures and read every output, so it must not be open to a network.
     pub fn listen_addr(&self) -> Result<SocketAddr> {
-        let addr: SocketAddr = self.listen.parse().map_err(|_| {
+        // `localhost` is the loopback address whatever the resolver says.
+        let listen = match self.listen.strip_prefix("localhost:") {
+            Some(port) => format!("127.0.0.1:{port}"),
+            None => self.listen.clone(),
+        };
+        let addr: SocketAddr = listen.parse().map_err(|_| {
             Error::Invalid(format!(
                 "listen {:?} is not IP:PORT (e.g. {DEFAULT_LISTEN})",
                 self.listen
@@ -345,7 +354,13 @@ impl StationConfig {
         })?;
         match &self.token {
             Some(t) if t.len() < MIN_TOKEN_LEN => Err(Error::Invalid(format!(
-                "the API token must be at least {MIN_TOKEN_LEN} characters"
+                "the API token from {} has {} characters; it must have at least {MIN_TOKEN_LEN}",
+                if self.token_from_env {
+                    TOKEN_ENV
+                } else {
+                    "the station file's `token`"
+                },
+                t.len()
             ))),
             None if !addr.ip().is_loopback() => Err(Error::Invalid(format!(
                 "refusing to listen on {addr} without a token: set `token` in the station config or {TOKEN_ENV}, or listen on loopback"
@@ -449,12 +464,26 @@ mod tests {
         assert!(e.to_string().contains("without a token"), "{e}");
         let e =
             StationConfig::parse("output_root = \"o\"\nlisten = \"0.0.0.0:1\"\ntoken = \"short\"\n", base).unwrap_err();
-        assert!(e.to_string().contains("at least"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("from the station file's `token` has 5 characters"),
+            "{e}"
+        );
+        let mut c = StationConfig::parse("output_root = \"o\"\n", base).unwrap();
+        (c.token, c.token_from_env) = (Some("short".into()), true);
+        let e = c.listen_addr().unwrap_err().to_string();
+        assert!(e.contains(&format!("from {TOKEN_ENV} has 5 characters")), "{e}");
         StationConfig::parse(
             "output_root = \"o\"\nlisten = \"0.0.0.0:1\"\ntoken = \"0123456789abcdef\"\n",
             base,
         )
         .unwrap();
+    }
+
+    #[test]
+    fn localhost_is_loopback() {
+        let c = StationConfig::parse("output_root = \"o\"\nlisten = \"localhost:7000\"\n", Path::new("/")).unwrap();
+        assert_eq!(c.listen_addr().unwrap().to_string(), "127.0.0.1:7000");
     }
 
     #[test]
