@@ -362,7 +362,10 @@ fn object_photographs_without_spheres_say_so() {
         let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
         assert_eq!(lines.len(), 1, "{cmd}: one line on stderr, got {err}");
         assert!(lines[0].contains("found no mirror sphere"), "{cmd}: {err}");
-        assert!(lines[0].contains("--lights") && lines[0].contains("--for INPUT"), "{cmd}: {err}");
+        assert!(
+            lines[0].contains("--lights") && lines[0].contains("--for INPUT"),
+            "{cmd}: {err}"
+        );
         assert!(!lines[0].contains("--allow-missing"), "{cmd}: {err}");
     }
     assert!(!out.join("normals.png").exists());
