@@ -129,6 +129,14 @@ fn the_bearer_scheme_is_case_insensitive() {
 
 #[test]
 fn the_documented_curl_examples_work() {
+    if !std::process::Command::new("curl")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+    {
+        eprintln!("skipping: no curl in PATH");
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("root");
     let st = Station::start(dir.path(), &sim_toml(&root, 8, 0, ""));
