@@ -21,7 +21,12 @@ fn read_events(st: &Station, path: &str, stop: impl Fn(&str) -> bool) -> String 
     use std::io::Write;
     let mut s = TcpStream::connect(st.addr).unwrap();
     s.set_read_timeout(Some(Duration::from_millis(500))).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\nAccept: text/event-stream\r\n\r\n").unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {}\r\nAccept: text/event-stream\r\n\r\n",
+        st.addr
+    )
+    .unwrap();
     let mut text = String::new();
     let t = std::time::Instant::now();
     let mut buf = [0u8; 8192];
@@ -205,7 +210,7 @@ fn replay_of_a_recorded_folder_writes_the_bytes_rgbn_process_writes() {
             std::fs::copy(e.path(), raw.join(e.file_name())).unwrap();
         }
     }
-    rgbn_json(&["calibrate", rec_s]);
+    rgbn_json(&["calibrate", rec_s, "--out", rec_s]);
     assert!(rec.join("lights.json").is_file());
 
     let st = Station::start(dir.path(), &sim_toml(&root, 12, 0, ""));

@@ -9,7 +9,7 @@ use super::highlight::{self, Highlight};
 use super::near::{self, MirrorGeom};
 use super::station_file::DomeSpec;
 use super::view::ViewModel;
-use super::{stats, white, CalibOptions, Calibration, Resolved, SphereOrigins, SpheresReport};
+use super::{stats, white, CalibOptions, Calibration, FoundSphere, Resolved, SphereOrigins, SpheresReport};
 use crate::geom::{self, Vec3};
 use crate::stack::Stack;
 use crate::stack::{Light, LightSource, Lights};
@@ -33,6 +33,9 @@ pub(super) fn lights(
         }
     }
     let ev = evidence(stack, white_src, opts, view, &spheres, dome);
+    if let Some(((m, how), v)) = spheres.mirrors.first().zip(ev.hls.first()) {
+        refuse_a_false_sphere(m, v, how)?;
+    }
     let mut notes = Vec::new();
     if spheres.white.is_none() {
         notes.push("no white sphere: intensities are taken as equal".to_string());
@@ -380,6 +383,25 @@ impl Evidence<'_> {
             diagnostics: Some(Value::Object(diag)),
         })
     }
+}
+
+/// Refuse a mirror sphere the finder took from the picture when most frames show no
+/// highlight on it: such a circle is part of the object, not a sphere, and leaving the
+/// lights out would leave none.
+fn refuse_a_false_sphere(m: &FoundSphere, highlights: &[Located], how: &str) -> Result<()> {
+    let tried = highlights.iter().flatten().count();
+    let seen = highlights.iter().flatten().filter(|h| h.is_ok()).count();
+    if how != "auto" || tried < 3 || 2 * seen >= tried {
+        return Ok(());
+    }
+    let c = m.circle;
+    Err(Error::Calibration(format!(
+        "found no mirror sphere: the circle taken for one at ({:.0}, {:.0}), r {:.0} px, shows a highlight \
+         in only {seen} of {tried} frames, so these frames likely hold no spheres; calibrate the sphere frames \
+         with `rgbn calibrate SPHERES --for INPUT --out DIR` and pass --lights DIR/lights.lp, \
+         or pin the sphere with --mirror X,Y,R|MASK.png",
+        c.x, c.y, c.r
+    )))
 }
 
 /// The common distance of the triangulated lights from the scene centre, when at least
