@@ -76,6 +76,11 @@ pub fn open(camera: &str, dome: &str, sim: &SimConfig) -> Result<Devices> {
             )))
         }
     };
+    // A simulated camera in front of a real dome renders the light the dome switched on.
+    let dm = match (&world, camera == "sim" && dome != "sim") {
+        (Some(w), true) => Box::new(crate::sim::dome::Followed::new(dm, w.clone())),
+        _ => dm,
+    };
     Ok(Devices {
         camera: cam,
         dome: dm,

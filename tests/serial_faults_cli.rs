@@ -1,6 +1,8 @@
 //! `rgbn capture --dome serial:PORT` at default settings against `rgbn dome-sim` on a
 //! line that garbles and drops 5% of the bytes each way, with a controller reset and a
-//! port reopen, on many fault seeds: every capture completes with every frame.
+//! port reopen, on many fault seeds: every capture completes with every frame, and each
+//! frame shows its own light (the simulated camera renders what the controller lit, so
+//! the frames equal, byte for byte, those of a capture on the simulated dome).
 #![cfg(unix)]
 
 use std::io::BufRead as _;
@@ -11,7 +13,7 @@ const SEEDS: u64 = 20;
 const LIGHTS: usize = 12;
 
 /// One capture through the binaries; `Err` with what went wrong.
-fn capture_on_seed(seed: u64, dir: &Path) -> Result<(), String> {
+fn capture_on_seed(seed: u64, dir: &Path, reference: &Path) -> Result<(), String> {
     let bin = env!("CARGO_BIN_EXE_rgbn");
     let mut sim = Command::new(bin)
         .args(["dome-sim", "--channels", &LIGHTS.to_string()])
@@ -64,12 +66,43 @@ fn capture_on_seed(seed: u64, dir: &Path) -> Result<(), String> {
     if frames != LIGHTS {
         return Err(format!("{frames} light frames, expected {LIGHTS}"));
     }
+    let names = std::iter::once("dark.png".to_string()).chain((1..=LIGHTS).map(|k| format!("{k:03}.png")));
+    for name in names {
+        let got = std::fs::read(out.join(&name)).map_err(|e| format!("{name}: {e}"))?;
+        let want = std::fs::read(reference.join(&name)).map_err(|e| format!("reference {name}: {e}"))?;
+        if got != want {
+            return Err(format!("{name} is not the frame of its own light"));
+        }
+    }
     Ok(())
+}
+
+/// The same session on the simulated dome: the frames every serial run must equal.
+fn reference_capture(dir: &Path) -> std::path::PathBuf {
+    let out = dir.join("reference");
+    let o = Command::new(env!("CARGO_BIN_EXE_rgbn"))
+        .args([
+            "capture",
+            "--camera",
+            "sim",
+            "--dome",
+            "sim",
+            "--lights",
+            &LIGHTS.to_string(),
+        ])
+        .args(["--size", "64x48", "--json", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out
 }
 
 #[test]
 fn default_settings_ride_a_faulty_line_on_every_seed() {
     let dir = tempfile::tempdir().unwrap();
+    let reference = reference_capture(dir.path());
+    let reference = reference.as_path();
     let failures: Vec<String> = std::thread::scope(|s| {
         let runs: Vec<_> = (1..=SEEDS)
             .collect::<Vec<_>>()
@@ -80,7 +113,11 @@ fn default_settings_ride_a_faulty_line_on_every_seed() {
                 s.spawn(move || {
                     chunk
                         .into_iter()
-                        .filter_map(|seed| capture_on_seed(seed, dir).err().map(|e| format!("seed {seed}: {e}")))
+                        .filter_map(|seed| {
+                            capture_on_seed(seed, dir, reference)
+                                .err()
+                                .map(|e| format!("seed {seed}: {e}"))
+                        })
                         .collect::<Vec<_>>()
                 })
             })
