@@ -9,6 +9,7 @@ pub mod bilateral_lanes;
 pub mod counting_sort;
 pub mod curvature;
 pub mod depth_edges;
+pub mod depth_layers;
 pub mod domain_transform;
 pub mod exr_io;
 pub mod fft;
@@ -22,6 +23,7 @@ pub mod pyramid;
 pub mod reuse;
 pub mod segment;
 pub mod synthetic;
+pub mod visibility;
 
 /// A directional discontinuity map (Raskar et al. 2004): how strongly each pixel is a
 /// depth edge, and the image-plane unit vector (x right, y up) towards the occluder.
