@@ -2,12 +2,19 @@
 //! noise and its depth-edge map). The bar is ≤ 1 s per style on the 2-core station.
 //! `cargo bench --bench render` (add `-- toon` to run one style).
 //!
+//! The depth-lit styles are measured twice: as every style (the normals integrated in the
+//! render, "cold"), and in `render_2048x1536_cached_depth` with the depth layers given,
+//! as a render from a folder with a current `depth.exr` has them.
+//!
 //! `RENDER_ONCE=1 cargo bench --bench render [-- STYLE...]` skips criterion and prints
 //! one wall-clock and process-CPU time per style, for a quick look on a loaded machine.
 
 use criterion::{criterion_group, Criterion};
 
-use rgbn::render::{render, RenderOptions, STYLES};
+use std::sync::Arc;
+
+use rgbn::render::{render, uses_depth, RenderOptions, STYLES};
+use rgbn::rgbn::depth_layers::DepthLayers;
 use rgbn::rgbn::{synthetic, Rgbn};
 
 /// The allocator the binary runs with (see `rgbn::huge_pages`).
@@ -33,6 +40,25 @@ fn styles(c: &mut Criterion) {
         });
     }
     g.finish();
+    let cached = cached_options(&scene);
+    let mut g = c.benchmark_group("render_2048x1536_cached_depth");
+    g.sample_size(10);
+    g.warm_up_time(std::time::Duration::from_millis(100));
+    g.measurement_time(std::time::Duration::from_secs(1));
+    for style in STYLES.iter().filter(|s| uses_depth(s, &opts)) {
+        g.bench_function(*style, |b| {
+            b.iter(|| render(&scene, style, &cached).expect("style renders"))
+        });
+    }
+    g.finish();
+}
+
+/// Options holding the scene's depth layers, as read from `depth.exr`.
+fn cached_options(scene: &Rgbn) -> RenderOptions {
+    let mut opts = RenderOptions::default();
+    let sigma = opts.params.depthlit.base_sigma_px;
+    opts.depth = Some(Arc::new(DepthLayers::from_rgbn(scene, sigma)));
+    opts
 }
 
 /// User + system CPU seconds of this process so far (all threads), from /proc.
@@ -57,6 +83,16 @@ fn once() {
         render(&scene, style, &opts).expect("style renders");
         let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
         println!("{style:<18} wall {wall:6.3} s  cpu {cpu:6.3} s");
+    }
+    let cached = cached_options(&scene);
+    for style in STYLES.iter().filter(|s| uses_depth(s, &opts)) {
+        if !filters.is_empty() && !filters.iter().any(|f| style.contains(f.as_str())) {
+            continue;
+        }
+        let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
+        render(&scene, style, &cached).expect("style renders");
+        let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
+        println!("{:<18} wall {wall:6.3} s  cpu {cpu:6.3} s  (depth cached)", style);
     }
 }
 

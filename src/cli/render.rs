@@ -140,6 +140,43 @@ fn write_labels(path: &Path, rgbn: &Rgbn, opts: &RenderOptions) -> anyhow::Resul
     Ok(seg.count())
 }
 
+/// The depth layers of `dir` for the depth-lit styles: `depth.exr` when it is current,
+/// else integrated from the normals and written there (atomically). A cache that cannot
+/// be written is reported, not fatal: the render goes on with the integrated depth.
+fn load_depth(
+    dir: &Path,
+    style: &str,
+    rgbn: &Rgbn,
+    opts: &mut RenderOptions,
+    timings: &mut serde_json::Map<String, serde_json::Value>,
+) -> Option<serde_json::Value> {
+    use rgbn::render::scene_depth::DepthSource;
+    use rgbn::rgbn::depth_layers::{self, CacheUse};
+    if !render::uses_depth(style, opts) || opts.params.depthlit.source != DepthSource::Normals {
+        return None;
+    }
+    let t = Instant::now();
+    let (layers, used, err) = depth_layers::load_or_compute(dir, rgbn, opts.params.depthlit.base_sigma_px);
+    timings.insert("depth".into(), json!(t.elapsed().as_secs_f64()));
+    opts.depth = Some(std::sync::Arc::new(layers));
+    let state = match used {
+        CacheUse::Reused => "reused",
+        CacheUse::Written => "written",
+        CacheUse::Unwritten => "unwritten",
+    };
+    if let Some(e) = &err {
+        eprintln!(
+            "warning: {} not written: {e}",
+            dir.join(depth_layers::FILE_NAME).display()
+        );
+    }
+    Some(json!({
+        "file": dir.join(depth_layers::FILE_NAME).display().to_string(),
+        "state": state,
+        "error": err.map(|e| e.to_string()),
+    }))
+}
+
 pub fn run(args: &RenderArgs) -> anyhow::Result<serde_json::Value> {
     if args.list_params {
         return Ok(list_params());
@@ -156,6 +193,8 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<serde_json::Value> {
     let rgbn = rgbn::rgbn::exr_io::read_rgbn(&path)?;
     let mut timings = serde_json::Map::new();
     timings.insert("read".into(), json!(t0.elapsed().as_secs_f64()));
+    let mut opts = opts;
+    let depth_cache = load_depth(dir, &args.style, &rgbn, &mut opts, &mut timings);
     let styles: Vec<String> = if args.style == "all" {
         render::STYLES.iter().map(|s| s.to_string()).collect()
     } else {
@@ -178,6 +217,9 @@ pub fn run(args: &RenderArgs) -> anyhow::Result<serde_json::Value> {
         files.push(file.display().to_string());
     }
     let mut summary = json!({"styles": styles, "width": rgbn.width, "height": rgbn.height});
+    if let Some(c) = depth_cache {
+        summary["depth_cache"] = c;
+    }
     if let Some(l) = &args.labels {
         let t = Instant::now();
         let n = write_labels(l, &rgbn, &opts)?;

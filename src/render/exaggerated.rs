@@ -281,6 +281,7 @@ mod tests {
             light: super::super::canvas::unit_light([-0.4, 0.5, 0.8]),
             paper: [1.0; 3],
             params: &params,
+            depth: &Default::default(),
         };
         let p = ExaggeratedParams::default();
         let got = exaggerated_terms(&ctx, &p);

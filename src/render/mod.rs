@@ -6,22 +6,33 @@
 //! `a+lines` lays a line style over a picture, and named composites expand to such
 //! expressions (see [`COMPOSITES`]). `render` converts to 8-bit sRGB once at the end.
 
+pub mod ambient;
+pub mod bounce;
 pub mod canvas;
+pub mod colour_relight;
 pub mod curvature_shading;
 pub mod depth;
+pub mod dynamic_lines;
 pub mod exaggerated;
+pub mod halftone;
 pub mod lines;
+pub mod multitone;
 pub mod params;
 pub mod quantise;
 pub mod relight;
+pub mod scene_depth;
 pub mod segments;
 pub mod shadows;
 pub mod toon;
 pub mod watercolour;
 
+use std::sync::Arc;
+
 use canvas::{unit_light, white_point, Canvas, Layer};
+use scene_depth::DepthCell;
 use segments::SegmentStyle;
 
+use crate::rgbn::depth_layers::DepthLayers;
 use crate::rgbn::Rgbn;
 use crate::{Error, Result};
 
@@ -49,6 +60,14 @@ pub const STYLES: &[&str] = &[
     "segments",
     "illustration",
     "technical",
+    "halftone",
+    "multitone",
+    "colour-relight",
+    "chiaroscuro",
+    "ssao",
+    "pencil-ao",
+    "gi",
+    "dynamic-lines",
 ];
 
 /// The styles `rgbn process` and the daemon render by default.
@@ -61,6 +80,9 @@ pub const COMPOSITES: &[(&str, &str)] = &[
     ("illustration", "exaggerated*shadow-factor+contours+suggestive-only"),
     ("technical", "curvature*shadow-factor+contours+ridges-valleys-only"),
     ("exaggerated-warm", "exaggerated-warm-base+contours"),
+    ("chiaroscuro", "colour-relight*halftone"),
+    ("pencil-ao", "ssao-b2*ssao-b4*ssao-b8"),
+    ("dynamic-lines", "halftone+dynamic-lines-only"),
 ];
 
 /// Every parameter of every style, grouped; `set("toon.bands", "4")`.
@@ -77,6 +99,13 @@ pub struct StyleParams {
     pub relight: relight::RelightParams,
     pub depth: depth::DepthParams,
     pub segments: segments::SegmentsParams,
+    pub depthlit: scene_depth::DepthLitParams,
+    pub halftone: halftone::HalftoneParams,
+    pub multitone: multitone::MultitoneParams,
+    pub colour: colour_relight::ColourRelightParams,
+    pub ssao: ambient::SsaoParams,
+    pub gi: bounce::GiParams,
+    pub dynlines: dynamic_lines::DynamicLinesParams,
 }
 
 crate::style_params! {
@@ -101,6 +130,13 @@ impl StyleParams {
         "relight",
         "depth",
         "segments",
+        "depthlit",
+        "halftone",
+        "multitone",
+        "colour",
+        "ssao",
+        "gi",
+        "dynlines",
     ];
 
     /// Set `group.key` to `value`.
@@ -123,6 +159,13 @@ impl StyleParams {
             "relight" => self.relight.set(k, value),
             "depth" => self.depth.set(k, value),
             "segments" => self.segments.set(k, value),
+            "depthlit" => self.depthlit.set(k, value),
+            "halftone" => self.halftone.set(k, value),
+            "multitone" => self.multitone.set(k, value),
+            "colour" => self.colour.set(k, value),
+            "ssao" => self.ssao.set(k, value),
+            "gi" => self.gi.set(k, value),
+            "dynlines" => self.dynlines.set(k, value),
             _ => Err(Error::Invalid(format!(
                 "unknown parameter group {group:?}; groups: {}",
                 Self::GROUPS.join(", ")
@@ -147,6 +190,13 @@ impl StyleParams {
         add("relight", self.relight.describe());
         add("depth", self.depth.describe());
         add("segments", self.segments.describe());
+        add("depthlit", self.depthlit.describe());
+        add("halftone", self.halftone.describe());
+        add("multitone", self.multitone.describe());
+        add("colour", self.colour.describe());
+        add("ssao", self.ssao.describe());
+        add("gi", self.gi.describe());
+        add("dynlines", self.dynlines.describe());
         out
     }
 }
@@ -161,6 +211,9 @@ pub struct RenderOptions {
     pub overlay: Vec<String>,
     /// Per-segment styles (`--segment-style`).
     pub segment_style: Option<SegmentStyle>,
+    /// Depth layers already at hand (read from `depth.exr`), used instead of integrating
+    /// the normals again.
+    pub depth: Option<Arc<DepthLayers>>,
 }
 
 impl Default for RenderOptions {
@@ -170,6 +223,7 @@ impl Default for RenderOptions {
             params: StyleParams::default(),
             overlay: Vec::new(),
             segment_style: None,
+            depth: None,
         }
     }
 }
@@ -183,6 +237,8 @@ pub struct Ctx<'a> {
     pub light: [f32; 3],
     pub paper: [f32; 3],
     pub params: &'a StyleParams,
+    /// The depth of the depth-lit styles, computed on first use (see [`scene_depth`]).
+    pub depth: &'a DepthCell,
 }
 
 /// Render `style` from `rgbn` as 8-bit sRGB.
@@ -198,12 +254,14 @@ pub fn render_linear(rgbn: &Rgbn, style: &str, opts: &RenderOptions) -> Result<C
     } else {
         white_point(rgbn)
     };
+    let depth = DepthCell::new(opts.depth.clone());
     let ctx = Ctx {
         rgbn,
         white,
         light: unit_light(opts.light),
         paper: opts.params.common.paper.0,
         params: &opts.params,
+        depth: &depth,
     };
     let mut canvas = match &opts.segment_style {
         Some(assign) => segments::per_segment(&ctx, style, assign)?,
@@ -322,7 +380,55 @@ const PRIMITIVES: &[&str] = &[
     "relight",
     "depth",
     "segments",
+    "halftone",
+    "multitone",
+    "colour-relight",
+    "ssao",
+    "ssao-b2",
+    "ssao-b4",
+    "ssao-b8",
+    "gi",
+    "dynamic-lines-only",
 ];
+
+/// The primitives that read the depth (see [`scene_depth`]).
+const DEPTH_PRIMITIVES: &[&str] = &[
+    "halftone",
+    "multitone",
+    "colour-relight",
+    "ssao",
+    "ssao-b2",
+    "ssao-b4",
+    "ssao-b8",
+    "gi",
+    "dynamic-lines-only",
+];
+
+/// Whether rendering `expr` (with `opts`' overlays and parameters) reads the depth, so
+/// that a caller can load or write the `depth.exr` cache first.
+pub fn uses_depth(expr: &str, opts: &RenderOptions) -> bool {
+    let point_relight = opts.params.relight.lights.0.iter().any(|l| l.position_px.is_some());
+    let exprs = std::iter::once(expr).chain(opts.overlay.iter().map(String::as_str));
+    let names: Vec<String> = match &opts.segment_style {
+        Some(s) => exprs
+            .map(str::to_string)
+            .chain(s.by_label.values().cloned())
+            .chain(s.others.clone())
+            .collect(),
+        None => exprs.map(str::to_string).collect(),
+    };
+    names.iter().any(|e| {
+        let expanded = if e == "all" {
+            STYLES.join("*")
+        } else {
+            expand(e, 0).unwrap_or_default()
+        };
+        expanded
+            .split(['+', '*'])
+            .map(str::trim)
+            .any(|f| DEPTH_PRIMITIVES.contains(&f) || (point_relight && f == "relight"))
+    })
+}
 
 /// Check a style expression before any work is done, so a typo fails fast with the list
 /// of known styles instead of after reading and filtering a large image.
@@ -387,6 +493,26 @@ fn layer(ctx: &Ctx<'_>, name: &str) -> Result<Layer> {
         "relight" => img(relight::relight(ctx, &p.relight)),
         "depth" => img(depth::depth(ctx, &p.depth)),
         "segments" => img(segments::segments_style(ctx)),
+        "halftone" => img(halftone::halftone(ctx, &p.halftone)),
+        "multitone" => img(multitone::multitone(ctx, &p.multitone)),
+        "colour-relight" => img(colour_relight::colour_relight(ctx, &p.colour)),
+        "ssao" => img(ambient::ssao(ctx, &p.ssao)),
+        // The pencil passes of the paper's Fig. 8: the attenuation exponent b = 2, 4, 8.
+        "ssao-b2" | "ssao-b4" | "ssao-b8" => img(ambient::ssao(
+            ctx,
+            &ambient::SsaoParams {
+                b: if name == "ssao-b2" {
+                    2.0
+                } else if name == "ssao-b4" {
+                    4.0
+                } else {
+                    8.0
+                },
+                ..p.ssao.clone()
+            },
+        )),
+        "gi" => img(bounce::gi(ctx, &p.gi)),
+        "dynamic-lines-only" => Layer::Lines(vec![dynamic_lines::dynamic_lines(ctx, &p.dynlines)]),
         other => {
             return Err(Error::Invalid(format!(
                 "unknown style {other:?}; known styles: {} (compose with * and +)",

@@ -122,16 +122,96 @@ impl fmt::Display for Numbers {
     }
 }
 
-/// One light: a direction towards it (camera frame) and an RGB intensity.
+/// One light: a direction towards it (camera frame) and an RGB intensity, and for a point
+/// light its position.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Light {
+    /// Unit direction towards the light. For a point light, the direction from the image
+    /// centre at depth 0, used by styles that light without depth.
     pub dir: [f32; 3],
     pub rgb: [f32; 3],
+    /// A point light's image column, image row (row down) and depth in depth pixels
+    /// (the frame of the integrated depth, whose mean over the object is 0); `None` for a
+    /// directional light.
+    pub position_px: Option<[f32; 3]>,
 }
 
-/// Lights written `x,y,z[@i | @r,g,b];...`; empty means "the key light and a fill".
+impl Light {
+    /// A directional light towards `dir` (need not be unit length).
+    pub fn directional(dir: [f32; 3], rgb: [f32; 3]) -> Option<Self> {
+        let len = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+        (len > 1e-6 && len.is_finite()).then(|| Self {
+            dir: dir.map(|v| v / len),
+            rgb,
+            position_px: None,
+        })
+    }
+
+    /// A point light at image (col, row) and depth `z_px`, seen from an image of
+    /// `width` × `height` pixels.
+    pub fn point(position_px: [f32; 3], rgb: [f32; 3], width: usize, height: usize) -> Self {
+        Self {
+            dir: point_direction(position_px, width, height),
+            rgb,
+            position_px: Some(position_px),
+        }
+    }
+
+    /// Unit direction from the surface point at image (col, row) and depth `z_px`
+    /// towards the light.
+    pub fn direction_at(&self, col: f32, row: f32, z_px: f32) -> [f32; 3] {
+        match self.position_px {
+            None => self.dir,
+            Some([pc, pr, pz]) => {
+                // Image y is up: a light at a smaller row is above the pixel.
+                let v = [pc - col, row - pr, pz - z_px];
+                let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                if len > 1e-6 {
+                    v.map(|c| c / len)
+                } else {
+                    [0.0, 0.0, 1.0]
+                }
+            }
+        }
+    }
+
+    /// The same light with its direction taken from the centre of a `width` × `height`
+    /// image (point lights are parsed before the image size is known).
+    pub fn for_image(self, width: usize, height: usize) -> Self {
+        match self.position_px {
+            Some(p) => Self::point(p, self.rgb, width, height),
+            None => self,
+        }
+    }
+}
+
+/// Direction from the centre of a `width` × `height` image at depth 0 to a point light.
+fn point_direction(p: [f32; 3], width: usize, height: usize) -> [f32; 3] {
+    let (cc, cr) = ((width as f32 - 1.0) * 0.5, (height as f32 - 1.0) * 0.5);
+    let v = [p[0] - cc, cr - p[1], p[2]];
+    let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if len > 1e-6 {
+        v.map(|c| c / len)
+    } else {
+        [0.0, 0.0, 1.0]
+    }
+}
+
+/// Lights written `LIGHT[@i | @r,g,b];...`, each `LIGHT` one of
+/// * `x,y,z` or `dir:x,y,z`: directional, towards (x, y, z) in the camera frame;
+/// * `pos:col,row,z`: a point light at image column and row (row down) and depth z in
+///   depth pixels (0 is the mean depth of the object).
+///
+/// Empty means "the style's default lights".
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Lights(pub Vec<Light>);
+
+impl Lights {
+    /// The lights with point-light directions taken from the centre of the image.
+    pub fn for_image(&self, width: usize, height: usize) -> Vec<Light> {
+        self.0.iter().map(|l| l.for_image(width, height)).collect()
+    }
+}
 
 impl FromStr for Lights {
     type Err = String;
@@ -139,23 +219,27 @@ impl FromStr for Lights {
         let mut out = Vec::new();
         for part in s.split(';').filter(|p| !p.trim().is_empty()) {
             let (d, i) = part.split_once('@').unwrap_or((part, "1"));
-            let d = floats(d)?;
-            let [x, y, z] = d.as_slice() else {
-                return Err(format!("light direction {part:?} needs x,y,z"));
-            };
-            let len = (x * x + y * y + z * z).sqrt();
-            if len <= 1e-6 {
-                return Err(format!("light direction {part:?} has no length"));
-            }
             let i = floats(i)?;
             let rgb = match i.as_slice() {
                 [v] => [*v; 3],
                 [r, g, b] => [*r, *g, *b],
                 _ => return Err(format!("light intensity in {part:?} needs i or r,g,b")),
             };
-            out.push(Light {
-                dir: [x / len, y / len, z / len],
-                rgb,
+            let d = d.trim();
+            let (kind, coords) = match d.split_once(':') {
+                Some((k, c)) => (k.trim(), c),
+                None => ("dir", d),
+            };
+            let v = floats(coords)?;
+            let [x, y, z] = v.as_slice() else {
+                return Err(format!("light {part:?} needs three numbers"));
+            };
+            out.push(match kind {
+                "dir" => Light::directional([*x, *y, *z], rgb)
+                    .ok_or_else(|| format!("light direction {part:?} has no length"))?,
+                // The direction is provisional until the image size is known.
+                "pos" => Light::point([*x, *y, *z], rgb, 1, 1),
+                _ => return Err(format!("light {part:?}: expected dir:x,y,z or pos:col,row,z")),
             });
         }
         Ok(Lights(out))
@@ -168,10 +252,11 @@ impl fmt::Display for Lights {
             .0
             .iter()
             .map(|l| {
-                format!(
-                    "{},{},{}@{},{},{}",
-                    l.dir[0], l.dir[1], l.dir[2], l.rgb[0], l.rgb[1], l.rgb[2]
-                )
+                let [r, g, b] = l.rgb;
+                match l.position_px {
+                    Some([c, row, z]) => format!("pos:{c},{row},{z}@{r},{g},{b}"),
+                    None => format!("{},{},{}@{r},{g},{b}", l.dir[0], l.dir[1], l.dir[2]),
+                }
             })
             .collect();
         write!(f, "{}", v.join(";"))
@@ -225,6 +310,26 @@ mod tests {
         assert_eq!(l.0[0].dir, [0.0, 0.0, 1.0]);
         assert!("0,0,0".parse::<Lights>().is_err());
         assert!("nan,1".parse::<Numbers>().is_err());
+        // Point lights and the explicit directional form, printed back and parsed again.
+        let p: Lights = "pos:165,240,450@0.8;dir:1,0,1".parse().unwrap();
+        assert_eq!(p.0[0].position_px, Some([165.0, 240.0, 450.0]));
+        assert_eq!(p.0[0].rgb, [0.8; 3]);
+        assert_eq!(p.0[1].position_px, None);
+        assert!((p.0[1].dir[0] - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
+        let back = p.to_string().parse::<Lights>().unwrap();
+        for (a, b) in back.0.iter().zip(&p.0) {
+            assert_eq!((a.position_px, a.rgb), (b.position_px, b.rgb));
+            assert!((0..3).all(|k| (a.dir[k] - b.dir[k]).abs() < 1e-6));
+        }
+        assert!("pos:1,2".parse::<Lights>().is_err());
+        assert!("spot:1,2,3".parse::<Lights>().is_err());
+        // A point light up and to the right of a pixel, above it in depth.
+        let l = p.for_image(400, 300)[0];
+        let d = l.direction_at(100.0, 300.0, 0.0);
+        assert!(d[0] > 0.0 && d[1] > 0.0 && d[2] > 0.0, "{d:?}");
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        assert!((n - 1.0).abs() < 1e-5);
+        assert!((d[0] / d[2] - 65.0 / 450.0).abs() < 1e-5 && (d[1] / d[2] - 60.0 / 450.0).abs() < 1e-5);
         assert_eq!("dark".parse::<ToneMode>().unwrap(), ToneMode::Dark);
     }
 }
