@@ -92,7 +92,7 @@ fn once() {
         let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
         render(&scene, style, &cached).expect("style renders");
         let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_seconds() - c0);
-        println!("{:<18} wall {wall:6.3} s  cpu {cpu:6.3} s  (depth cached)", style);
+        println!("{style:<18} wall {wall:6.3} s  cpu {cpu:6.3} s  (depth cached)");
     }
 }
 

@@ -86,10 +86,16 @@ impl SsaoParams {
 #[inline]
 pub fn occlusion(e: f32, c: f32, a: f32, b: f32) -> f32 {
     if e.is_nan() || e < c {
-        0.0
-    } else {
-        (a * e.powf(b)).clamp(0.0, 1.0)
+        return 0.0;
     }
+    // Whole exponents (the paper's 2, 4, 8) by multiplication: powf is most of the cost
+    // of a sample otherwise.
+    let p = if b == b.round() && (0.0..=16.0).contains(&b) {
+        e.powi(b as i32)
+    } else {
+        e.powf(b)
+    };
+    (a * p).clamp(0.0, 1.0)
 }
 
 /// The sampling pattern: `n` offsets in the unit ball (lengths spread towards the centre,
@@ -211,14 +217,15 @@ pub fn ambient_raw(z: &Plane, mask: &[bool], normals: &[[f32; 3]], p: &SsaoParam
         .collect()
 }
 
-/// A separable Gaussian of `v` inside `mask`, each tap weighted by how close its depth is
-/// to the centre's (σ_z = `sigma_z`), so that steps in depth stay sharp.
+/// A separable Gaussian of `v` inside `mask` (taps to 2σ), each tap also weighted by how
+/// close its depth is to the centre's, `1/(1 + (Δz/σ_z)²)²` (a rational fall-off: an
+/// exponential per tap is most of the blur's cost), so that steps in depth stay sharp.
 pub fn depth_aware_blur(v: &[f32], z: &Plane, mask: &[bool], sigma_px: f32, sigma_z: f32) -> Vec<f32> {
     if sigma_px <= 0.0 || !sigma_px.is_finite() {
         return v.to_vec();
     }
     let (w, h) = (z.width, z.height);
-    let r = (3.0 * sigma_px).ceil() as i64;
+    let r = (2.0 * sigma_px).ceil() as i64;
     let taps: Vec<f32> = (-r..=r).map(|d| (-0.5 * (d as f32 / sigma_px).powi(2)).exp()).collect();
     let inv_z = 1.0 / (sigma_z.max(1e-3) * sigma_z.max(1e-3));
     let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
@@ -241,7 +248,8 @@ pub fn depth_aware_blur(v: &[f32], z: &Plane, mask: &[bool], sigma_px: f32, sigm
                         continue;
                     }
                     let dz = z.data[j] - z.data[i];
-                    let wgt = g * (-dz * dz * inv_z).exp();
+                    let u = 1.0 + dz * dz * inv_z;
+                    let wgt = g / (u * u);
                     s += wgt * src[j];
                     sw += wgt;
                 }

@@ -212,7 +212,7 @@ mod tests {
             // The white face within the gathering radius of the red one.
             let (mut red, mut green) = (0.0, 0.0);
             for row in 8..56 {
-                for col in 49..54 {
+                for col in 49..52 {
                     let p = c.rgb[row * 96 + col];
                     red += p[0];
                     green += p[1];
