@@ -89,8 +89,10 @@ fn the_depth_cache_is_written_once_and_used_by_the_render() {
     let (_, used, _) = depth_layers::load_or_compute(dir.path(), &scene, sigma);
     assert_eq!(used, CacheUse::Reused);
     // A render from the cached layers equals one that integrates the normals itself.
-    let mut cached = RenderOptions::default();
-    cached.depth = Some(Arc::new(on_disk));
+    let cached = RenderOptions {
+        depth: Some(Arc::new(on_disk)),
+        ..RenderOptions::default()
+    };
     for style in ["halftone", "ssao", "chiaroscuro"] {
         let a = render(&scene, style, &cached).unwrap();
         let b = render(&scene, style, &RenderOptions::default()).unwrap();
@@ -101,8 +103,10 @@ fn the_depth_cache_is_written_once_and_used_by_the_render() {
     for v in edited.z.data.iter_mut().take(96 * 36) {
         *v += 40.0;
     }
-    let mut e = RenderOptions::default();
-    e.depth = Some(Arc::new(edited));
+    let e = RenderOptions {
+        depth: Some(Arc::new(edited)),
+        ..RenderOptions::default()
+    };
     assert_ne!(
         render(&scene, "halftone", &e).unwrap(),
         render(&scene, "halftone", &cached).unwrap()

@@ -161,8 +161,10 @@ mod tests {
     }
 
     fn gi(r: &Rgbn, alpha: f32, beta: f32) -> Canvas {
-        let mut o = RenderOptions::default();
-        o.light = [0.0, 0.0, 1.0];
+        let mut o = RenderOptions {
+            light: [0.0, 0.0, 1.0],
+            ..RenderOptions::default()
+        };
         o.params.common.white = 1.0;
         o.params.gi.alpha = alpha;
         o.params.gi.radius_px = 10.0;
@@ -173,8 +175,10 @@ mod tests {
     #[test]
     fn alpha_and_beta_zero_give_the_relighting() {
         let r = groove();
-        let mut o = RenderOptions::default();
-        o.light = [0.0, 0.0, 1.0];
+        let mut o = RenderOptions {
+            light: [0.0, 0.0, 1.0],
+            ..RenderOptions::default()
+        };
         o.params.common.white = 1.0;
         let l = render_linear(&r, "colour-relight", &o).unwrap();
         assert_eq!(gi(&r, 0.0, 0.0), l);
