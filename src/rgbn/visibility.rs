@@ -14,7 +14,7 @@
 //! used). Nearest-pixel sampling (Bresenham) would put the ray up to half a pixel
 //! sideways, which on a steep smooth surface is depth enough to shadow it by itself.
 //!
-//! * [`reference`] marches every pixel's own ray to the image border (or to the foot of
+//! * [`reference()`] marches every pixel's own ray to the image border (or to the foot of
 //!   a point light). O(pixels × path length).
 //! * [`sweep`] is O(pixels): it visits pixels in order of their distance to the light
 //!   (layers along the major axis for a directional light, square rings around the foot
