@@ -102,7 +102,7 @@ fn the_console_starts_a_session_and_shows_its_normals_in_headless_chromium() {
             "--disable-component-update",
             "--disable-sync",
             "--hide-scrollbars",
-            "--window-size=1280,1600",
+            "--window-size=1280,2400",
         ])
         .arg(format!("--user-data-dir={}", profile.display()))
         .arg(format!("--screenshot={}", shot_path.display()))
