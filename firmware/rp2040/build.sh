@@ -19,7 +19,7 @@ fi
 
 cd "$here"
 cargo build --release --locked
-elf="$here/target/$target/release/rgbn-dome-rp2040"
+elf="${CARGO_TARGET_DIR:-$here/target}/$target/release/rgbn-dome-rp2040"
 echo "rp2040 firmware: built $elf"
 # The boot block must be at the very start of flash or the image does not boot.
 if command -v rust-objdump >/dev/null 2>&1; then objdump=rust-objdump
