@@ -360,7 +360,8 @@ fn expand(expr: &str, depth: usize) -> Result<String> {
     Ok(out.join("+"))
 }
 
-/// The primitive style names [`layer`] knows; compositions are built from these.
+/// The primitive style names [`layer`] knows besides [`DEPTH_PRIMITIVES`]; compositions
+/// are built from both.
 const PRIMITIVES: &[&str] = &[
     "toon",
     "toon-colour",
@@ -380,18 +381,9 @@ const PRIMITIVES: &[&str] = &[
     "relight",
     "depth",
     "segments",
-    "halftone",
-    "multitone",
-    "colour-relight",
-    "ssao",
-    "ssao-b2",
-    "ssao-b4",
-    "ssao-b8",
-    "gi",
-    "dynamic-lines-only",
 ];
 
-/// The primitives that read the depth (see [`scene_depth`]).
+/// The primitives that read the depth (see [`scene_depth`]); [`layer`] knows these too.
 const DEPTH_PRIMITIVES: &[&str] = &[
     "halftone",
     "multitone",
@@ -435,7 +427,7 @@ pub fn uses_depth(expr: &str, opts: &RenderOptions) -> bool {
 pub fn check_style(expr: &str) -> Result<()> {
     let expanded = expand(expr, 0)?;
     for factor in expanded.split(['+', '*']).map(str::trim) {
-        if !PRIMITIVES.contains(&factor) {
+        if !PRIMITIVES.contains(&factor) && !DEPTH_PRIMITIVES.contains(&factor) {
             return Err(Error::Invalid(format!(
                 "unknown style {factor:?}; known styles: {} (compose with * and +)",
                 STYLES.join(", ")
@@ -544,7 +536,7 @@ mod tests {
         let s = synthetic::sphere(32, 32, 12.0);
         let o = RenderOptions::default();
         // The fast check and the evaluator agree on every name.
-        for style in STYLES.iter().chain(PRIMITIVES) {
+        for style in STYLES.iter().chain(PRIMITIVES).chain(DEPTH_PRIMITIVES) {
             check_style(style).unwrap();
             render_linear(&s, style, &o).unwrap();
         }
